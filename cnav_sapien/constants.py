@@ -1,0 +1,89 @@
+"""Every constant of the benchmark and of the paper, in one place.
+
+Why one module: the paper's hyper-parameters (step sizes, success radius, inflection weight, loss weights,
+LoRA rank, replay budget ...) are referred to by the simulator, the agents and the continual strategies;
+keeping them here means a single edit changes them everywhere, and results can log them verbatim.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+# --- actions (ids are the order of the paper's action tokens) ---------------------------------------
+ACTIONS: tuple[str, ...] = ("stop", "move_forward", "turn_left", "turn_right", "look_up", "look_down")
+ACTION_IDS: dict[str, int] = {name: i for i, name in enumerate(ACTIONS)}
+STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN = range(6)
+NUM_ACTIONS = len(ACTIONS)
+ACTION_TOKENS: tuple[str, ...] = tuple(f"<{a.upper()}>" for a in ACTIONS)
+OBSERVATION_TOKEN = "<|observation|>"
+# "no previous action" at t = 0 is encoded as an extra id
+NO_PREV_ACTION = NUM_ACTIONS
+
+# --- benchmark categories (union of the MP3D split; HM3D uses a subset) -----------------------------
+CATEGORIES: tuple[str, ...] = (
+    "bed", "cabinet", "chair", "chest_of_drawers", "cushion", "picture", "plant", "sink", "sofa", "stool",
+    "table", "toilet", "shower", "towel", "tv_monitor", "bathtub", "counter", "fireplace", "clothes",
+    "gym_equipment", "seating",
+)
+CATEGORY_IDS: dict[str, int] = {name: i for i, name in enumerate(CATEGORIES)}
+NUM_CATEGORIES = len(CATEGORIES)
+
+
+@dataclass(frozen=True)
+class NavConstants:
+    """Embodiment and task constants of the paper (Habitat ObjectNav conventions)."""
+
+    forward_step_m: float = 0.25
+    turn_angle_deg: float = 30.0
+    tilt_angle_deg: float = 30.0
+    tilt_limit_deg: float = 30.0  # camera tilt is clamped to [-30, +30] degrees
+    camera_height_m: float = 0.88
+    hfov_deg: float = 79.0
+    robot_radius_m: float = 0.18
+    robot_height_m: float = 1.0
+    success_distance_m: float = 1.0
+    max_episode_steps: int = 500
+    image_size: int = 128
+    depth_min_m: float = 0.0
+    depth_max_m: float = 10.0
+
+
+@dataclass(frozen=True)
+class PaperHyperParams:
+    """Training and continual-learning hyper-parameters of C-Nav (paper Sec. 5.1 and appendix B)."""
+
+    inflection_gamma: float = 3.48
+    lr: float = 3e-4
+    lr_llm: float = 1e-4
+    weight_decay_llm: float = 0.1
+    warmup_steps: int = 1000
+    batch_size: int = 32
+    epochs: int = 25
+    lambda_kd: float = 5.0
+    lambda_fr: float = 5.0
+    lwf_coef: float = 0.2
+    merge_current: float = 0.7
+    merge_previous: float = 0.3
+    lora_rank: int = 16
+    lora_alpha: int = 32
+    lora_dropout: float = 0.1
+    replay_per_category: int = 80
+    keyframe_ratio: float = 0.5
+    lof_threshold: float = 1.0
+    lof_k: int = 20
+    transformer_layers: int = 4
+    transformer_dropout: float = 0.1
+    lstm_layers: int = 2
+    # encoder projection sizes: rgb, depth, pose, previous action, goal
+    proj_dims: tuple[int, int, int, int, int] = (256, 128, 64, 32, 32)
+    # LLM variant: rgb, depth, pose, previous action (= 896, Qwen2-0.5B's hidden size)
+    proj_dims_llm: tuple[int, int, int, int] = (400, 400, 64, 32)
+
+
+NAV = NavConstants()
+PAPER = PaperHyperParams()
+
+
+def constants_as_dict() -> dict:
+    """Both constant groups as plain dicts, for logging next to results."""
+    return {"nav": asdict(NAV), "paper": asdict(PAPER)}

@@ -1,0 +1,283 @@
+"""Occupancy grid of a house and geodesic distance fields to each category's goal region.
+
+The grid rasterises what the robot can hit: walls, and each object's mesh clipped to the robot's height band
+(`BAND`), as the convex hull of the clipped triangles (a simplified hull: it never closes a doorway, since
+objects are kept off doorways). Obstacles are inflated by the robot radius (a Euclidean distance transform);
+the navigable set is the largest connected component of the rest. The *goal region* of a category is the
+navigable cells within NAV.success_distance_m of the footprint of any of its instances; distances to it are
+8-connected Dijkstra (scipy) on the navigable cells. Collision checks, the expert, the metrics and episode
+generation all use this one module.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import ConvexHull, QhullError
+
+from .assets import get_library
+from .constants import NAV
+from .scenes.spec import ObjectSpec, SceneSpec
+
+CELL_M = 0.05
+BAND = (0.1, NAV.robot_height_m)  # heights the robot's body occupies
+
+
+def object_transform(obj: ObjectSpec) -> np.ndarray:
+    c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+    t = np.eye(4)
+    t[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag(obj.scale)
+    t[:3, 3] = (obj.x, obj.y, obj.z)
+    return t
+
+
+@lru_cache(maxsize=512)
+def _model_hulls(model_id: str, library: str) -> tuple[np.ndarray, np.ndarray]:
+    """(band points, all points) of a model's mesh in its canonical frame: the xy points to hull."""
+    mesh = get_library(library).mesh(model_id)
+    tri = mesh.vertices[mesh.faces]  # [F, 3, 3]
+    lo, hi = BAND
+    pts = [tri[(tri[..., 2] >= lo) & (tri[..., 2] <= hi)][:, :2]]
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        pa, pb = tri[:, a], tri[:, b]
+        dz = pb[:, 2] - pa[:, 2]
+        for z0 in (lo, hi):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (z0 - pa[:, 2]) / dz
+            ok = (t >= 0) & (t <= 1) & np.isfinite(t)
+            pts.append((pa[ok] + t[ok, None] * (pb[ok] - pa[ok]))[:, :2])
+    band = np.concatenate(pts, axis=0)
+    return band, mesh.vertices[:, :2].copy()
+
+
+def _hull(points: np.ndarray) -> np.ndarray | None:
+    if len(points) < 3:
+        return None
+    try:
+        return points[ConvexHull(points).vertices]
+    except QhullError:
+        return None
+
+
+def object_footprints(obj: ObjectSpec, library: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """World-frame hull polygons (band hull for collisions, full hull for goal regions)."""
+    band, full = _model_hulls(obj.model_id, library)
+    t = object_transform(obj)
+
+    def to_world(p: np.ndarray) -> np.ndarray:
+        return p @ t[:2, :2].T + t[:2, 3] if len(p) else p
+
+    return _hull(to_world(band)), _hull(to_world(full))
+
+
+@dataclass
+class OccupancyGrid:
+    """Rows are y, columns are x; cell (i, j) covers [x0 + j*cell, x0 + (j+1)*cell) x [y0 + i*cell, ...)."""
+
+    x0: float
+    y0: float
+    cell: float
+    obstacle: np.ndarray  # bool [H, W], raw (not inflated)
+    navigable: np.ndarray  # bool [H, W], inflated by the robot radius, largest component only
+    footprints: dict[str, np.ndarray] = field(default_factory=dict)  # category -> bool [H, W]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.obstacle.shape
+
+    def to_cell(self, x: float, y: float) -> tuple[int, int]:
+        return int(math.floor((y - self.y0) / self.cell)), int(math.floor((x - self.x0) / self.cell))
+
+    def to_world(self, i: int, j: int) -> tuple[float, float]:
+        return self.x0 + (j + 0.5) * self.cell, self.y0 + (i + 0.5) * self.cell
+
+    def inside(self, i: int, j: int) -> bool:
+        return 0 <= i < self.shape[0] and 0 <= j < self.shape[1]
+
+    def is_navigable(self, x: float, y: float) -> bool:
+        i, j = self.to_cell(x, y)
+        return self.inside(i, j) and bool(self.navigable[i, j])
+
+    def segment_free(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        n = max(2, int(math.ceil(math.hypot(x1 - x0, y1 - y0) / (self.cell / 2))) + 1)
+        return all(self.is_navigable(x0 + (x1 - x0) * k / (n - 1), y0 + (y1 - y0) * k / (n - 1)) for k in range(n))
+
+
+def _rasterise_polygon(mask: np.ndarray, poly: np.ndarray, x0: float, y0: float, cell: float) -> None:
+    xmin, ymin = poly.min(axis=0)
+    xmax, ymax = poly.max(axis=0)
+    j0, j1 = max(0, int((xmin - x0) / cell)), min(mask.shape[1], int((xmax - x0) / cell) + 2)
+    i0, i1 = max(0, int((ymin - y0) / cell)), min(mask.shape[0], int((ymax - y0) / cell) + 2)
+    if i0 >= i1 or j0 >= j1:
+        return
+    jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+    centres = np.stack([x0 + (jj + 0.5) * cell, y0 + (ii + 0.5) * cell], axis=-1).reshape(-1, 2)
+    inside = MplPath(poly).contains_points(centres).reshape(ii.shape)
+    mask[i0:i1, j0:j1] |= inside
+
+
+def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.robot_radius_m) -> OccupancyGrid:
+    margin = 0.5
+    x0, y0 = -margin, -margin
+    w = int(math.ceil((spec.width + 2 * margin) / cell))
+    h = int(math.ceil((spec.depth + 2 * margin) / cell))
+    obstacle = np.zeros((h, w), dtype=bool)
+    inside_house = np.zeros((h, w), dtype=bool)
+    i_lo, j_lo = int((0 - y0) / cell), int((0 - x0) / cell)
+    inside_house[i_lo:int((spec.depth - y0) / cell), j_lo:int((spec.width - x0) / cell)] = True
+    obstacle |= ~inside_house
+    for wall in spec.walls:
+        t = wall.thickness / 2
+        poly = np.array([[min(wall.x0, wall.x1) - t, min(wall.y0, wall.y1) - t],
+                         [max(wall.x0, wall.x1) + t, min(wall.y0, wall.y1) - t],
+                         [max(wall.x0, wall.x1) + t, max(wall.y0, wall.y1) + t],
+                         [min(wall.x0, wall.x1) - t, max(wall.y0, wall.y1) + t]])
+        _rasterise_polygon(obstacle, poly, x0, y0, cell)
+    footprints: dict[str, np.ndarray] = {}
+    for obj in spec.objects:
+        band_hull, full_hull = object_footprints(obj, spec.library)
+        if band_hull is not None:
+            _rasterise_polygon(obstacle, band_hull, x0, y0, cell)
+        if obj.is_goal_candidate and full_hull is not None:
+            fp = footprints.setdefault(obj.category, np.zeros((h, w), dtype=bool))
+            _rasterise_polygon(fp, full_hull, x0, y0, cell)
+    clearance = ndimage.distance_transform_edt(~obstacle) * cell
+    free = clearance > radius
+    labels, n = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        navigable = free
+    else:
+        sizes = ndimage.sum(free, labels, index=np.arange(1, n + 1))
+        navigable = labels == (int(np.argmax(sizes)) + 1)
+    return OccupancyGrid(x0, y0, cell, obstacle, navigable, footprints)
+
+
+def _src(d: int, n: int) -> slice:
+    return slice(max(0, -d), n - max(0, d))
+
+
+def _dst(d: int, n: int) -> slice:
+    return slice(max(0, d), n + min(0, d))
+
+
+def _grid_graph(navigable: np.ndarray):
+    """8-connected grid graph over navigable cells (diagonals only where both side cells are free)."""
+    h, w = navigable.shape
+    idx = np.full(navigable.shape, -1, dtype=np.int64)
+    idx[navigable] = np.arange(int(navigable.sum()))
+    rows, cols, weights = [], [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = idx[_src(di, h), _src(dj, w)]
+        b = idx[_dst(di, h), _dst(dj, w)]
+        ok = (a >= 0) & (b >= 0)
+        if di and dj:
+            ok &= (idx[_dst(di, h), _src(dj, w)] >= 0) & (idx[_src(di, h), _dst(dj, w)] >= 0)
+        rows.append(a[ok])
+        cols.append(b[ok])
+        weights.append(np.full(int(ok.sum()), math.hypot(di, dj)))
+    r, c, wgt = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
+    n = int(navigable.sum())
+    graph = coo_matrix((np.concatenate([wgt, wgt]), (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n))
+    return graph.tocsr(), idx
+
+
+class GeodesicMap:
+    """Geodesic distances (metres) to the goal region of each category of one house, computed lazily."""
+
+    def __init__(self, grid: OccupancyGrid, success_distance: float = NAV.success_distance_m):
+        self.grid = grid
+        self.success_distance = success_distance
+        self._graph, self._idx = _grid_graph(grid.navigable)
+        self._fields: dict[str, np.ndarray] = {}
+        self._regions: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def from_spec(cls, spec: SceneSpec) -> GeodesicMap:
+        return cls(build_occupancy(spec))
+
+    def categories(self) -> list[str]:
+        return sorted(self.grid.footprints)
+
+    def goal_region(self, category: str) -> np.ndarray:
+        if category not in self._regions:
+            fp = self.grid.footprints.get(category)
+            if fp is None:
+                self._regions[category] = np.zeros(self.grid.shape, dtype=bool)
+            else:
+                dist = ndimage.distance_transform_edt(~fp) * self.grid.cell
+                self._regions[category] = (dist <= self.success_distance) & self.grid.navigable
+        return self._regions[category]
+
+    def distance_field(self, category: str) -> np.ndarray:
+        """float32 [H, W] geodesic metres to the goal region; inf where unreachable or not navigable."""
+        if category not in self._fields:
+            region = self.goal_region(category)
+            out = np.full(self.grid.shape, np.inf, dtype=np.float32)
+            sources = self._idx[region]
+            if len(sources):
+                d = dijkstra(self._graph, directed=False, indices=sources, min_only=True)
+                out[self.grid.navigable] = d.astype(np.float32) * self.grid.cell
+            self._fields[category] = out
+        return self._fields[category]
+
+    def distance(self, category: str, x: float, y: float) -> float:
+        i, j = self.grid.to_cell(x, y)
+        if not self.grid.inside(i, j):
+            return math.inf
+        return float(self.distance_field(category)[i, j])
+
+    def in_goal_region(self, category: str, x: float, y: float) -> bool:
+        i, j = self.grid.to_cell(x, y)
+        return self.grid.inside(i, j) and bool(self.goal_region(category)[i, j])
+
+    def shortest_path(self, category: str, x: float, y: float) -> list[tuple[float, float]]:
+        """Greedy descent of the distance field from (x, y): the cells of a shortest path, in world xy."""
+        field_ = self.distance_field(category)
+        i, j = self.grid.to_cell(x, y)
+        if not self.grid.inside(i, j) or not np.isfinite(field_[i, j]):
+            return []
+        path = [self.grid.to_world(i, j)]
+        for _ in range(field_.size):
+            if field_[i, j] <= 0:
+                break
+            best = (field_[i, j], i, j)
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    ni, nj = i + di, j + dj
+                    if self.grid.inside(ni, nj) and field_[ni, nj] < best[0]:
+                        best = (field_[ni, nj], ni, nj)
+            if best[1:] == (i, j):
+                break
+            i, j = best[1], best[2]
+            path.append(self.grid.to_world(i, j))
+        return path
+
+
+def remove_unreachable_objects(spec: SceneSpec) -> SceneSpec:
+    """Drop goal objects whose goal region does not touch the main free space (and renumber ids)."""
+    grid = build_occupancy(spec)
+    geo = GeodesicMap(grid)
+    keep = []
+    for obj in spec.objects:
+        if not obj.is_goal_candidate:
+            keep.append(obj)
+            continue
+        _, full = object_footprints(obj, spec.library)
+        if full is None:
+            continue
+        fp = np.zeros(grid.shape, dtype=bool)
+        _rasterise_polygon(fp, full, grid.x0, grid.y0, grid.cell)
+        dist = ndimage.distance_transform_edt(~fp) * grid.cell
+        if ((dist <= geo.success_distance) & grid.navigable).any():
+            keep.append(obj)
+    for k, obj in enumerate(keep):
+        obj.object_id = k
+    spec.objects = keep
+    return spec

@@ -1,0 +1,54 @@
+"""Experiment presets: how many houses, episodes, demonstrations and training epochs each scale uses.
+
+`tiny` is for tests, CI and `make demo` (minutes); `small` is the CPU benchmark (about an hour per run);
+`paper` mirrors the paper's proportions (HM3D: ~12k demonstrations per category, 25 epochs) for a GPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .constants import PAPER
+from .scenes.generator import HouseConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    train_houses: int
+    eval_houses: int
+    demos_per_category: int  # expert trajectories per category per stage (train houses)
+    eval_episodes_per_category: int  # evaluation episodes per category (unseen eval houses)
+    geodesic_range_m: tuple[float, float]  # start distance to the goal region
+    epochs: int
+    replay_per_category: int  # p: raw trajectories (replay) / feature trajectories (C-Nav) kept per category
+    house: HouseConfig = field(default_factory=HouseConfig)
+    image_size: int = 128
+    pretrain_houses: int = 8
+    max_train_steps: int | None = None
+
+
+TINY_HOUSE = HouseConfig(min_rooms=3, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset("tiny", train_houses=3, eval_houses=2, demos_per_category=4, eval_episodes_per_category=3,
+                   geodesic_range_m=(1.0, 6.0), epochs=2, replay_per_category=2, house=TINY_HOUSE,
+                   pretrain_houses=2, max_train_steps=60),
+    "small": Preset("small", train_houses=40, eval_houses=10, demos_per_category=100,
+                    eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=10,
+                    replay_per_category=20),
+    "paper": Preset("paper", train_houses=800, eval_houses=20, demos_per_category=2000,
+                    eval_episodes_per_category=200, geodesic_range_m=(1.5, 20.0), epochs=PAPER.epochs,
+                    replay_per_category=PAPER.replay_per_category, house=HouseConfig(min_rooms=5, max_rooms=8,
+                    width_m=(10.0, 16.0), depth_m=(8.0, 12.0)), pretrain_houses=100),
+}
+
+
+class PresetError(ValueError):
+    pass
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise PresetError(f"unknown preset {name!r} (expected one of: {', '.join(PRESETS)})")
+    return PRESETS[name]
