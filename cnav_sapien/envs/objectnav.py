@@ -19,6 +19,7 @@ from ..constants import (
     ACTIONS, CATEGORY_IDS, LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, NO_PREV_ACTION, NUM_ACTIONS, STOP, TURN_LEFT,
     TURN_RIGHT,
 )
+from ..expert import ShortestPathExpert
 from ..episodes import Episode, get_episodes, load_episode_file
 from ..presets import get_preset
 from ..robot import ROBOT_UID
@@ -49,7 +50,8 @@ class CNavObjectNavEnv(BaseEnv):
     `depth` float32 [H, W, 1] metres, `gps` float32 [2] (forward, left) metres in the start frame,
     `compass` float32 [1] radians relative to the start heading, `objectgoal` int64 [1] (index into
     `cnav_sapien.constants.CATEGORIES`; `env.unwrapped.goal_name` gives the name), `prev_action` int64 [1]
-    (6 = none yet).
+    (6 = none yet); with `expert_observation=True` also `expert_action` int64 [1], the shortest-path
+    expert's action (privileged; used to collect demonstrations in worker processes).
 
     **Randomizations:** episodes (house seed, start pose, goal category) come from the episode JSON of the
     chosen split / stages / house range / preset; `reset(seed=s)` plays episode `s % len(episodes)`,
@@ -69,13 +71,15 @@ class CNavObjectNavEnv(BaseEnv):
                  house_range: str = "eval", stages: tuple[int, ...] | list[int] = (1,),
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
                  image_size: int | None = None, library: str = "procedural", obs_mode: str = "rgb+depth",
-                 **kwargs):
+                 expert_observation: bool = False, **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
             raise EnvConfigError(f"unknown house_range {house_range!r} (expected one of: {', '.join(HOUSE_RANGES)})")
         self.house_range = check_house_range(house_range)
         self.library = library
+        self.expert_observation = bool(expert_observation)
+        self.expert: ShortestPathExpert | None = None
         self.image_size = int(image_size or self.preset.image_size)
         if not 16 <= self.image_size <= 1024:
             raise EnvConfigError(f"image_size {self.image_size} outside 16 .. 1024")
@@ -133,6 +137,7 @@ class CNavObjectNavEnv(BaseEnv):
             "compass": gym.spaces.Box(-math.pi, math.pi, (1,), np.float32),
             "objectgoal": gym.spaces.Box(0, len(CATEGORY_IDS) - 1, (1,), np.int64),
             "prev_action": gym.spaces.Box(0, NO_PREV_ACTION, (1,), np.int64),
+            **({"expert_action": gym.spaces.Box(0, NUM_ACTIONS - 1, (1,), np.int64)} if self.expert_observation else {}),
         })
 
     @cached_property
@@ -188,6 +193,7 @@ class CNavObjectNavEnv(BaseEnv):
         self._path_length = 0.0
         self._called_stop = False
         self._d0 = max(ep.geodesic_distance, 1e-6)
+        self.expert = ShortestPathExpert(self.house, ep.goal_category) if self.expert_observation else None
         self._apply_pose()
 
     def _apply_pose(self):
@@ -269,6 +275,9 @@ class CNavObjectNavEnv(BaseEnv):
         x, y, yaw, _ = self._pose
         dx, dy = x - ep.start_x, y - ep.start_y
         c, s = math.cos(ep.start_yaw), math.sin(ep.start_yaw)
+        extra = {}
+        if self.expert is not None:
+            extra["expert_action"] = torch.tensor([[self.expert.optimal_action(self.agent_pose)]], dtype=torch.int64)
         return dict(
             rgb=rgb,
             depth=depth.clamp(0, NAV.depth_max_m),
@@ -276,6 +285,7 @@ class CNavObjectNavEnv(BaseEnv):
             compass=torch.tensor([[wrap_angle(yaw - ep.start_yaw)]], dtype=torch.float32),
             objectgoal=torch.tensor([[CATEGORY_IDS[ep.goal_category]]], dtype=torch.int64),
             prev_action=torch.tensor([[self._prev_action]], dtype=torch.int64),
+            **extra,
         )
 
     # ---------------------------------------------------------------- state (for replay)
