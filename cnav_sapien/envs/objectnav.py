@@ -112,6 +112,7 @@ class CNavObjectNavEnv(BaseEnv):
             raise EnvConfigError(f"unknown obs_mode {obs_mode!r} (expected one of: {', '.join(self.SUPPORTED_OBS_MODES)})")
         kwargs.setdefault("reconfiguration_freq", 0)
         kwargs.setdefault("sim_backend", "physx_cpu")
+        kwargs.setdefault("render_backend", "cpu" if not torch.cuda.is_available() else "gpu")
         super().__init__(*args, robot_uids=robot_uids, obs_mode=obs_mode, **kwargs)
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         self.single_action_space = gym.spaces.Discrete(NUM_ACTIONS)
@@ -171,6 +172,10 @@ class CNavObjectNavEnv(BaseEnv):
         return self._episode_index
 
     # ---------------------------------------------------------------- scene
+    def _setup_sensors(self, options: dict):
+        super()._setup_sensors(options)
+        self._head_shader = self._sensors["head"].config.shader_pack
+
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose())
 
@@ -264,13 +269,30 @@ class CNavObjectNavEnv(BaseEnv):
         return self.compute_dense_reward(obs, action, info) / 2.5
 
     # ---------------------------------------------------------------- observations
+    def _render_head(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """RGB uint8 [1, H, W, 3] and depth metres [1, H, W, 1] straight from the SAPIEN camera.
+
+        Why not ManiSkill's sensor path: it copies every picture into a new tensor and handles hidden
+        objects and GPU batches we do not have; reading the CPU pictures directly keeps the env within a
+        few percent of the raw render loop (see scripts/bench_env.py).
+        """
+        camera = self._sensors["head"].camera._render_cameras[0]
+        self.scene.sub_scenes[0].update_render()
+        camera.take_picture()
+        if self._head_shader == "minimal":
+            rgb = torch.from_numpy(camera.get_picture("Color")[None, ..., :3])
+            position = camera.get_picture("PositionSegmentation")
+            depth = torch.from_numpy(position[None, ..., 2:3]).to(torch.float32).mul_(-1e-3)
+        else:
+            sensor = self._get_obs_sensor_data()["head"]
+            rgb = sensor["rgb"][..., :3]
+            depth = sensor["depth"].to(torch.float32)
+            if depth.dtype == torch.int16:
+                depth = depth / 1000.0
+        return rgb, depth.clamp_(0, NAV.depth_max_m)
+
     def get_obs(self, info=None, unflattened: bool = False):
-        sensor = self._get_obs_sensor_data()["head"]
-        rgb = sensor["rgb"][..., :3]
-        if rgb.dtype != torch.uint8:
-            rgb = (rgb.clamp(0, 1) * 255).to(torch.uint8)
-        depth = sensor["depth"]
-        depth = depth.to(torch.float32) / 1000.0 if depth.dtype == torch.int16 else depth.to(torch.float32)
+        rgb, depth = self._render_head()
         ep = self.episode
         x, y, yaw, _ = self._pose
         dx, dy = x - ep.start_x, y - ep.start_y
@@ -280,7 +302,7 @@ class CNavObjectNavEnv(BaseEnv):
             extra["expert_action"] = torch.tensor([[self.expert.optimal_action(self.agent_pose)]], dtype=torch.int64)
         return dict(
             rgb=rgb,
-            depth=depth.clamp(0, NAV.depth_max_m),
+            depth=depth,
             gps=torch.tensor([[c * dx + s * dy, -s * dx + c * dy]], dtype=torch.float32),
             compass=torch.tensor([[wrap_angle(yaw - ep.start_yaw)]], dtype=torch.float32),
             objectgoal=torch.tensor([[CATEGORY_IDS[ep.goal_category]]], dtype=torch.int64),

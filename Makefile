@@ -1,0 +1,30 @@
+# The README's two commands: `make demo` (the main job on the tiny preset) and `make test`.
+# Both are idempotent and install what they need: a .venv (torch==2.13.0 first, then the package with
+# its dev extras) and a Vulkan device for SAPIEN (scripts/ensure_vulkan.sh).
+PY := .venv/bin/python
+PIP := .venv/bin/pip
+STAMP := .venv/.cnav-installed
+
+.PHONY: setup demo test lint bench clean-data
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || python3 -m venv .venv
+	@$(PIP) install -q --upgrade pip >/dev/null 2>&1 || true
+	@$(PIP) install -q torch==2.13.0
+	@$(PIP) install -q -e '.[dev]'
+	@touch $(STAMP)
+
+setup: $(STAMP)
+	@PYTHON=$(PY) bash scripts/ensure_vulkan.sh
+
+demo: setup
+	$(PY) scripts/demo.py
+
+test: setup
+	$(PY) -m pytest -x -q tests
+
+lint: setup
+	.venv/bin/ruff check cnav_sapien agents continual scripts tests
+
+bench: setup
+	$(PY) scripts/bench_env.py --json

@@ -1,0 +1,85 @@
+"""Benchmarks of the simulator: env steps vs the raw SAPIEN render loop of the same scene and camera.
+
+Why both in one process: the ratio env / raw isolates the env's own overhead (motion, collision checks,
+metrics, observation packing) from the renderer's speed, which depends on the machine.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from .assets import get_library
+from .scenes.spec import SceneSpec
+
+
+def faces_in_scene(spec: SceneSpec) -> int:
+    """Triangles the renderer draws: furniture models plus 12 per box of the shell (floors, walls, ceiling)."""
+    library = get_library(spec.library)
+    boxes = len(spec.rooms) + len(spec.walls) + 1
+    return 12 * boxes + sum(library.info(o.model_id).faces for o in spec.objects)
+
+
+def raw_render_rate(env, steps: int) -> float:
+    """Frames/s of update_render + take_picture + reading colour and depth on the env's own camera."""
+    base = env.unwrapped
+    sapien_scene = base.scene.sub_scenes[0]
+    camera = base._sensors["head"].camera._render_cameras[0]
+    names = ["Color", "PositionSegmentation"]
+    for _ in range(5):
+        sapien_scene.update_render()
+        camera.take_picture()
+        [camera.get_picture(n) for n in names]
+    t = time.perf_counter()
+    for _ in range(steps):
+        sapien_scene.update_render()
+        camera.take_picture()
+        for n in names:
+            camera.get_picture(n)
+    return steps / (time.perf_counter() - t)
+
+
+def env_step_rate(env, steps: int, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(int(rng.integers(1, 6)))
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(int(rng.integers(1, 6)))  # never `stop`: keep the episode going
+        if bool(term) or bool(trunc):
+            env.reset()
+    return steps / (time.perf_counter() - t)
+
+
+def bench_env(image_size: int = 128, steps: int = 300, preset: str = "tiny", library: str = "procedural",
+              repeats: int = 3) -> dict:
+    """Env steps/s with random actions and raw render frames/s, alternated `repeats` times (best of each)."""
+    import cnav_sapien  # noqa: F401  (registers the env)
+
+    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1], image_size=image_size,
+                   library=library)
+    env.reset(seed=0)
+    env_rates, raw_rates = [], []
+    for _ in range(repeats):
+        env_rates.append(env_step_rate(env, steps))
+        env.reset(seed=0)
+        raw_rates.append(raw_render_rate(env, steps))
+    spec = env.unwrapped.house.spec
+    result = {
+        "env_steps_per_s": round(max(env_rates), 1),
+        "raw_render_per_s": round(max(raw_rates), 1),
+        "ratio": round(max(env_rates) / max(raw_rates), 3),
+        "resolution": [image_size, image_size],
+        "faces_in_scene": faces_in_scene(spec),
+        "objects_in_scene": len(spec.objects),
+        "house_seed": spec.seed,
+        "library": library,
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
+        "cpu_count": os.cpu_count(),
+    }
+    env.close()
+    return result

@@ -1,0 +1,152 @@
+"""Pictures of a house: a labelled top-down map and a strip of egocentric RGB-D frames along an expert path.
+
+Why: a person checks a generated house, its goal regions and an episode faster by looking than by reading
+JSON. The top-down map is drawn from the same `SceneSpec` and occupancy grid the simulator uses.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from .constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT  # noqa: E402
+from .episodes import Episode  # noqa: E402
+from .expert import ShortestPathExpert  # noqa: E402
+from .geodesic import object_footprints  # noqa: E402
+from .scenes.cache import House  # noqa: E402
+
+ROOM_COLOURS = {"bedroom": "#cfe3f5", "bathroom": "#d8f0e6", "living_room": "#f7e8c8", "kitchen": "#f3d6d6",
+                "office": "#e3dcf2", "gym": "#e6e6e6"}
+
+
+def expert_path(house: House, episode: Episode, max_steps: int = NAV.max_episode_steps):
+    """Poses (x, y, yaw) and actions of the expert from the episode start (exact motion, no rendering)."""
+    expert = ShortestPathExpert(house, episode.goal_category)
+    x, y, yaw = episode.start_x, episode.start_y, episode.start_yaw
+    poses, actions = [(x, y, yaw)], []
+    for _ in range(max_steps):
+        a = expert.act((x, y, yaw, 0.0))
+        actions.append(a)
+        if a == STOP:
+            break
+        if a == MOVE_FORWARD:
+            nx, ny = x + NAV.forward_step_m * math.cos(yaw), y + NAV.forward_step_m * math.sin(yaw)
+            if house.geo.grid.segment_free(x, y, nx, ny):
+                x, y = nx, ny
+        elif a in (TURN_LEFT, TURN_RIGHT):
+            yaw += math.radians(NAV.turn_angle_deg) * (1 if a == TURN_LEFT else -1)
+        poses.append((x, y, yaw))
+    return poses, actions
+
+
+def draw_topdown(house: House, episode: Episode | None, path: Path, title: str | None = None) -> Path:
+    spec, grid = house.spec, house.geo.grid
+    fig, ax = plt.subplots(figsize=(8, 8 * spec.depth / spec.width + 0.5), dpi=110)
+    for room in spec.rooms:
+        ax.add_patch(Rectangle((room.x0, room.y0), room.x1 - room.x0, room.y1 - room.y0,
+                               color=ROOM_COLOURS.get(room.room_type, "#eeeeee"), zorder=0))
+        ax.text(room.x0 + 0.1, room.y1 - 0.25, room.room_type.replace("_", " "), fontsize=7, color="#555555")
+    extent = (grid.x0, grid.x0 + grid.shape[1] * grid.cell, grid.y0, grid.y0 + grid.shape[0] * grid.cell)
+    blocked = np.ma.masked_where(grid.navigable, np.ones(grid.shape))
+    ax.imshow(blocked, origin="lower", extent=extent, cmap="Greys", alpha=0.15, zorder=1)
+    if episode is not None:
+        region = house.geo.goal_region(episode.goal_category)
+        ax.imshow(np.ma.masked_where(~region, np.ones(grid.shape)), origin="lower", extent=extent, cmap="autumn",
+                  alpha=0.35, zorder=2)
+    for wall in spec.walls:
+        ax.plot([wall.x0, wall.x1], [wall.y0, wall.y1], color="black", lw=2.5, solid_capstyle="butt", zorder=4)
+    for obj in spec.objects:
+        _, hull = object_footprints(obj, spec.library)
+        if hull is None:
+            continue
+        goal = episode is not None and obj.category == episode.goal_category
+        ax.add_patch(MplPolygon(hull, closed=True, fc="#d62728" if goal else "#8c6d46", ec="black", lw=0.5,
+                                alpha=0.85 if obj.is_goal_candidate else 0.35, zorder=3))
+        if obj.is_goal_candidate:
+            ax.text(obj.x, obj.y, obj.category, fontsize=6, ha="center", va="center", zorder=5,
+                    bbox=dict(boxstyle="round,pad=0.1", fc="white", alpha=0.7, lw=0))
+    if episode is not None:
+        poses, _ = expert_path(house, episode)
+        xs, ys = [p[0] for p in poses], [p[1] for p in poses]
+        ax.plot(xs, ys, color="#1f77b4", lw=2, zorder=6, label="expert path")
+        ax.plot(xs[0], ys[0], "o", color="#2ca02c", ms=8, zorder=7, label="start")
+        ax.arrow(xs[0], ys[0], 0.4 * math.cos(episode.start_yaw), 0.4 * math.sin(episode.start_yaw), width=0.04,
+                 color="#2ca02c", zorder=7)
+        ax.legend(loc="lower right", fontsize=7)
+    ax.set_xlim(-0.3, spec.width + 0.3)
+    ax.set_ylim(-0.3, spec.depth + 0.3)
+    ax.set_aspect("equal")
+    ax.set_title(title or f"{spec.scene_id}" + (f": find a {episode.goal_category}" if episode else ""), fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def frame_strip(rgbs: list[np.ndarray], depths: list[np.ndarray], path: Path, max_depth: float = 5.0) -> Path:
+    """RGB frames above depth frames (depth shown as grey, near = dark)."""
+    import imageio.v2 as imageio
+
+    top = np.concatenate(rgbs, axis=1)
+    d = np.concatenate(depths, axis=1)[..., 0]
+    bottom = np.repeat((np.clip(d / max_depth, 0, 1) * 255).astype(np.uint8)[..., None], 3, axis=-1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(path, np.concatenate([top, bottom], axis=0))
+    return path
+
+
+def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split: str = "hm3d", frames: int = 6,
+                          image_size: int | None = None, library: str = "procedural") -> dict[str, Path]:
+    """Top-down map of house `seed` with one episode, and an egocentric strip along the expert's path."""
+    import gymnasium as gym
+
+    from .episodes import sample_start, save_episodes
+    from .presets import get_preset
+    from .scenes.cache import load_house
+    from .splits import house_range_of, split_categories
+
+    p = get_preset(preset)
+    house_range = house_range_of(seed)
+    house = load_house(seed, p.house, library)
+    cats = [c for c in split_categories(split) if c in house.spec.categories()]
+    if not cats:
+        raise ValueError(f"house {seed} holds none of the {split} categories")
+    rng = np.random.default_rng(seed)
+    start = None
+    for category in cats:
+        start = sample_start(house, category, rng, p.geodesic_range_m)
+        if start is not None:
+            break
+    if start is None:
+        raise ValueError(f"no start in house {seed} within {p.geodesic_range_m} m of a goal")
+    episode = Episode(f"picture-{seed}", seed, start[0], start[1], start[2], category, start[3], split, 1, house_range)
+    out_dir = Path(out_dir)
+    top = draw_topdown(house, episode, out_dir / f"house_{seed}_topdown.png")
+    episodes_file = out_dir / f".episode_{seed}.json"
+    save_episodes(episodes_file, [episode])
+    env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+                   episodes_path=str(episodes_file), image_size=image_size, library=library, expert_observation=True)
+    obs, _ = env.reset(seed=0)
+    rgbs, depths = [obs["rgb"][0].numpy()], [obs["depth"][0].numpy()]
+    trajectory_rgb, trajectory_depth = list(rgbs), list(depths)
+    for _ in range(NAV.max_episode_steps):
+        obs, _, term, trunc, _ = env.step(int(obs["expert_action"][0, 0]))
+        trajectory_rgb.append(obs["rgb"][0].numpy())
+        trajectory_depth.append(obs["depth"][0].numpy())
+        if bool(term) or bool(trunc):
+            break
+    env.close()
+    episodes_file.unlink(missing_ok=True)
+    idx = np.linspace(0, len(trajectory_rgb) - 1, frames).round().astype(int)
+    strip = frame_strip([trajectory_rgb[i] for i in idx], [trajectory_depth[i] for i in idx],
+                        out_dir / f"house_{seed}_frames.png")
+    return {"topdown": top, "frames": strip}
