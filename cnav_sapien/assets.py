@@ -37,7 +37,8 @@ def data_root() -> Path:
 
 
 def cache_root() -> Path:
-    return data_root() / "cache" / "assets"
+    """Converted models and textures; `CNAV_CACHE` overrides `<data>/cache/assets` (tests share the real one)."""
+    return Path(os.environ.get("CNAV_CACHE", data_root() / "cache" / "assets"))
 
 
 class AssetError(ValueError):

@@ -5,7 +5,7 @@ The grid rasterises what the robot can hit: walls, and each object's mesh clippe
 objects are kept off doorways). Obstacles are inflated by the robot radius (a Euclidean distance transform);
 the navigable set is the largest connected component of the rest. The *goal region* of a category is the
 navigable cells within NAV.success_distance_m of the footprint of any of its instances; distances to it are
-8-connected Dijkstra (scipy) on the navigable cells. Collision checks, the expert, the metrics and episode
+16-connected Dijkstra (scipy) on the navigable cells. Collision checks, the expert, the metrics and episode
 generation all use this one module.
 """
 
@@ -130,8 +130,9 @@ def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.r
     h = int(math.ceil((spec.depth + 2 * margin) / cell))
     obstacle = np.zeros((h, w), dtype=bool)
     inside_house = np.zeros((h, w), dtype=bool)
-    i_lo, j_lo = int((0 - y0) / cell), int((0 - x0) / cell)
-    inside_house[i_lo:int((spec.depth - y0) / cell), j_lo:int((spec.width - x0) / cell)] = True
+    for room in spec.rooms:  # free space exists only inside rooms
+        inside_house[int((room.y0 - y0) / cell):int(math.ceil((room.y1 - y0) / cell)),
+                     int((room.x0 - x0) / cell):int(math.ceil((room.x1 - x0) / cell))] = True
     obstacle |= ~inside_house
     for wall in spec.walls:
         t = wall.thickness / 2
@@ -159,26 +160,35 @@ def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.r
     return OccupancyGrid(x0, y0, cell, obstacle, navigable, footprints)
 
 
-def _src(d: int, n: int) -> slice:
-    return slice(max(0, -d), n - max(0, d))
+# 16-connected moves (axis, diagonal, knight) and the cells each one passes through: knight moves cut the
+# 8-connected grid's octile over-estimate of Euclidean length from up to 8 % to about 2 %.
+MOVES: tuple[tuple[int, int, tuple[tuple[int, int], ...]], ...] = (
+    (0, 1, ()), (1, 0, ()), (1, 1, ((0, 1), (1, 0))), (1, -1, ((0, -1), (1, 0))),
+    (1, 2, ((0, 1), (1, 1))), (2, 1, ((1, 0), (1, 1))), (2, -1, ((1, 0), (1, -1))), (1, -2, ((0, -1), (1, -1))),
+)
 
 
-def _dst(d: int, n: int) -> slice:
-    return slice(max(0, d), n + min(0, d))
+def _shifted(idx: np.ndarray, di: int, dj: int, span_i: slice, span_j: slice) -> np.ndarray:
+    """idx[i + di, j + dj] for the (i, j) of the source window, -1 outside the grid."""
+    h, w = idx.shape
+    padded = np.full((h + 4, w + 4), -1, dtype=idx.dtype)
+    padded[2:-2, 2:-2] = idx
+    return padded[span_i.start + 2 + di:span_i.stop + 2 + di, span_j.start + 2 + dj:span_j.stop + 2 + dj]
 
 
 def _grid_graph(navigable: np.ndarray):
-    """8-connected grid graph over navigable cells (diagonals only where both side cells are free)."""
+    """16-connected grid graph over navigable cells; a move exists only if the cells it crosses are free."""
     h, w = navigable.shape
     idx = np.full(navigable.shape, -1, dtype=np.int64)
     idx[navigable] = np.arange(int(navigable.sum()))
     rows, cols, weights = [], [], []
-    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = idx[_src(di, h), _src(dj, w)]
-        b = idx[_dst(di, h), _dst(dj, w)]
+    full_i, full_j = slice(0, h), slice(0, w)
+    for di, dj, via in MOVES:
+        a = idx
+        b = _shifted(idx, di, dj, full_i, full_j)
         ok = (a >= 0) & (b >= 0)
-        if di and dj:
-            ok &= (idx[_dst(di, h), _src(dj, w)] >= 0) & (idx[_src(di, h), _dst(dj, w)] >= 0)
+        for vi, vj in via:
+            ok &= _shifted(idx, vi, vj, full_i, full_j) >= 0
         rows.append(a[ok])
         cols.append(b[ok])
         weights.append(np.full(int(ok.sum()), math.hypot(di, dj)))
@@ -226,6 +236,15 @@ class GeodesicMap:
                 out[self.grid.navigable] = d.astype(np.float32) * self.grid.cell
             self._fields[category] = out
         return self._fields[category]
+
+    def point_distance_field(self, x: float, y: float) -> np.ndarray:
+        """float32 [H, W] geodesic metres from the navigable cell under (x, y) (inf if not navigable)."""
+        i, j = self.grid.to_cell(x, y)
+        out = np.full(self.grid.shape, np.inf, dtype=np.float32)
+        if self.grid.inside(i, j) and self.grid.navigable[i, j]:
+            d = dijkstra(self._graph, directed=False, indices=int(self._idx[i, j]))
+            out[self.grid.navigable] = d.astype(np.float32) * self.grid.cell
+        return out
 
     def distance(self, category: str, x: float, y: float) -> float:
         i, j = self.grid.to_cell(x, y)

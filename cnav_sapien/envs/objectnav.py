@@ -53,6 +53,9 @@ class CNavObjectNavEnv(BaseEnv):
     (6 = none yet); with `expert_observation=True` also `expert_action` int64 [1], the shortest-path
     expert's action (privileged; used to collect demonstrations in worker processes).
 
+    **Houses:** generated from the episode's house seed (`cnav_sapien.scenes.generate_house`), or read from
+    `<scene_dir>/house_<seed>.json` (a saved `SceneSpec`) when `scene_dir` is given and holds that file.
+
     **Randomizations:** episodes (house seed, start pose, goal category) come from the episode JSON of the
     chosen split / stages / house range / preset; `reset(seed=s)` plays episode `s % len(episodes)`,
     `reset(options={"episode_index": i})` episode i, a plain `reset()` the next one.
@@ -71,13 +74,14 @@ class CNavObjectNavEnv(BaseEnv):
                  house_range: str = "eval", stages: tuple[int, ...] | list[int] = (1,),
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
                  image_size: int | None = None, library: str = "procedural", obs_mode: str = "rgb+depth",
-                 expert_observation: bool = False, **kwargs):
+                 expert_observation: bool = False, scene_dir: str | None = None, **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
             raise EnvConfigError(f"unknown house_range {house_range!r} (expected one of: {', '.join(HOUSE_RANGES)})")
         self.house_range = check_house_range(house_range)
         self.library = library
+        self.scene_dir = None if scene_dir is None else str(scene_dir)
         self.expert_observation = bool(expert_observation)
         self.expert: ShortestPathExpert | None = None
         self.image_size = int(image_size or self.preset.image_size)
@@ -161,6 +165,8 @@ class CNavObjectNavEnv(BaseEnv):
         self.episode = self.episodes[index]
         if self.episode.house_seed != self._loaded_house_seed:
             options["reconfigure"] = True
+        if seed is not None:  # gymnasium's seeding contract (np_random)
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(int(np.asarray(seed).reshape(-1)[0]))
         return super().reset(seed=seed, options=options)
 
     @property
@@ -180,7 +186,7 @@ class CNavObjectNavEnv(BaseEnv):
         super()._load_agent(options, sapien.Pose())
 
     def _load_scene(self, options: dict):
-        self.house = load_house(self.episode.house_seed, self.preset.house, self.library)
+        self.house = load_house(self.episode.house_seed, self.preset.house, self.library, self.scene_dir)
         self._loaded_house_seed = self.episode.house_seed
         self.house_actors = build_house_actors(self.scene, self.house.spec)
 

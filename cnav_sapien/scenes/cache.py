@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 from ..geodesic import GeodesicMap, build_occupancy
 from .generator import HouseConfig, generate_house
@@ -17,6 +18,8 @@ class House:
 
 
 @lru_cache(maxsize=64)
-def load_house(seed: int, config: HouseConfig, library: str = "procedural") -> House:
-    spec = generate_house(seed, config, library)
+def load_house(seed: int, config: HouseConfig, library: str = "procedural", scene_dir: str | None = None) -> House:
+    """The house of `seed`: read from `<scene_dir>/house_<seed>.json` when that file exists, else generated."""
+    path = Path(scene_dir) / f"house_{seed}.json" if scene_dir else None
+    spec = SceneSpec.load(path) if path is not None and path.exists() else generate_house(seed, config, library)
     return House(spec, GeodesicMap(build_occupancy(spec)))

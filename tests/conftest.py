@@ -1,0 +1,15 @@
+"""Shared test set-up: data and caches go to one temporary folder per test session (never to data/)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+from pathlib import Path
+
+_TMP = tempfile.mkdtemp(prefix="cnav-test-")
+# asset conversions are keyed caches, safe to share between runs; everything else is per session
+os.environ.setdefault("CNAV_CACHE", str(Path(__file__).resolve().parent.parent / "data" / "cache" / "assets"))
+os.environ.setdefault("CNAV_DATA", _TMP)
+os.environ.setdefault("LP_NUM_THREADS", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
