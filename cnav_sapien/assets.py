@@ -58,6 +58,7 @@ class ModelInfo:
     creator: str = "cnav-sapien"
     faces: int = 0
     against_wall: bool = False  # placed with its back to a wall (beds, cabinets, toilets, tvs ...)
+    elevation: float = 0.0  # height (m) of the model's bottom when placed (wall-mounted pieces)
 
     def to_json(self) -> dict:
         return asdict(self)

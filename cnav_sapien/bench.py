@@ -44,7 +44,6 @@ def raw_render_rate(env, steps: int) -> float:
 
 def env_step_rate(env, steps: int, seed: int = 0) -> float:
     rng = np.random.default_rng(seed)
-    env.reset(seed=0)
     for _ in range(5):
         env.step(int(rng.integers(1, 6)))
     t = time.perf_counter()
@@ -55,24 +54,25 @@ def env_step_rate(env, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - t)
 
 
-def bench_env(image_size: int = 128, steps: int = 300, preset: str = "tiny", library: str = "procedural",
-              repeats: int = 3) -> dict:
-    """Env steps/s with random actions and raw render frames/s, alternated `repeats` times (best of each)."""
+def bench_env(image_size: int = 128, steps: int = 50, preset: str = "tiny", library: str = "sh3d",
+              repeats: int = 12) -> dict:
+    """Env steps/s with random actions and raw render frames/s, timed in `repeats` interleaved pairs of
+    `steps` each; the ratio is the median of the pairs' ratios, so load from other processes cancels out."""
     import cnav_sapien  # noqa: F401  (registers the env)
 
     env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1], image_size=image_size,
                    library=library)
     env.reset(seed=0)
     env_rates, raw_rates = [], []
-    for _ in range(repeats):
-        env_rates.append(env_step_rate(env, steps))
-        env.reset(seed=0)
+    for k in range(repeats):
+        env_rates.append(env_step_rate(env, steps, seed=k))
         raw_rates.append(raw_render_rate(env, steps))
+    ratios = [e / r for e, r in zip(env_rates, raw_rates, strict=True)]
     spec = env.unwrapped.house.spec
     result = {
-        "env_steps_per_s": round(max(env_rates), 1),
-        "raw_render_per_s": round(max(raw_rates), 1),
-        "ratio": round(max(env_rates) / max(raw_rates), 3),
+        "env_steps_per_s": round(float(np.median(env_rates)), 1),
+        "raw_render_per_s": round(float(np.median(raw_rates)), 1),
+        "ratio": round(float(np.median(ratios)), 3),
         "resolution": [image_size, image_size],
         "faces_in_scene": faces_in_scene(spec),
         "objects_in_scene": len(spec.objects),

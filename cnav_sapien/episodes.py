@@ -98,8 +98,9 @@ def generate_episodes(split: str, stage: int, house_range: str, preset: Preset, 
     return sorted(episodes, key=lambda e: (e.house_seed, e.episode_id))
 
 
-def episodes_path(split: str, stage: int, house_range: str, preset: str, root: Path | None = None) -> Path:
-    return (root or data_root()) / "episodes" / preset / split / house_range / f"stage_{stage}.json"
+def episodes_path(split: str, stage: int, house_range: str, preset: str, library: str,
+                  root: Path | None = None) -> Path:
+    return (root or data_root()) / "episodes" / preset / library / split / house_range / f"stage_{stage}.json"
 
 
 def save_episodes(path: Path, episodes: list[Episode]) -> None:
@@ -120,11 +121,12 @@ def load_episode_file(path: str | Path) -> list[Episode]:
         raise EpisodeError(f"{path} is not a valid episode file ({type(e).__name__}: {e})") from None
 
 
-def get_episodes(split: str, stage: int, house_range: str, preset: str, library: str = "procedural",
+def get_episodes(split: str, stage: int, house_range: str, preset: str, library: str | None = None,
                  root: Path | None = None) -> list[Episode]:
     """Episodes of one stage, generated on first use and then read from their JSON file."""
     p = get_preset(preset)
-    path = episodes_path(split, stage, house_range, preset, root)
+    library = library or p.library
+    path = episodes_path(split, stage, house_range, preset, library, root)
     if path.exists():
         return load_episode_file(path)
     per_cat = p.demos_per_category if house_range == "train" else p.eval_episodes_per_category

@@ -86,6 +86,7 @@ class OccupancyGrid:
     cell: float
     obstacle: np.ndarray  # bool [H, W], raw (not inflated)
     navigable: np.ndarray  # bool [H, W], inflated by the robot radius, largest component only
+    walls: np.ndarray  # bool [H, W], walls and the outside of the rooms (goal regions do not pass them)
     footprints: dict[str, np.ndarray] = field(default_factory=dict)  # category -> bool [H, W]
 
     @property
@@ -133,7 +134,6 @@ def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.r
     for room in spec.rooms:  # free space exists only inside rooms
         inside_house[int((room.y0 - y0) / cell):int(math.ceil((room.y1 - y0) / cell)),
                      int((room.x0 - x0) / cell):int(math.ceil((room.x1 - x0) / cell))] = True
-    obstacle |= ~inside_house
     for wall in spec.walls:
         t = wall.thickness / 2
         poly = np.array([[min(wall.x0, wall.x1) - t, min(wall.y0, wall.y1) - t],
@@ -141,6 +141,8 @@ def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.r
                          [max(wall.x0, wall.x1) + t, max(wall.y0, wall.y1) + t],
                          [min(wall.x0, wall.x1) - t, max(wall.y0, wall.y1) + t]])
         _rasterise_polygon(obstacle, poly, x0, y0, cell)
+    obstacle |= ~inside_house
+    walls = obstacle.copy()
     footprints: dict[str, np.ndarray] = {}
     for obj in spec.objects:
         band_hull, full_hull = object_footprints(obj, spec.library)
@@ -157,7 +159,7 @@ def build_occupancy(spec: SceneSpec, cell: float = CELL_M, radius: float = NAV.r
     else:
         sizes = ndimage.sum(free, labels, index=np.arange(1, n + 1))
         navigable = labels == (int(np.argmax(sizes)) + 1)
-    return OccupancyGrid(x0, y0, cell, obstacle, navigable, footprints)
+    return OccupancyGrid(x0, y0, cell, obstacle, navigable, walls, footprints)
 
 
 # 16-connected moves (axis, diagonal, knight) and the cells each one passes through: knight moves cut the
@@ -205,6 +207,7 @@ class GeodesicMap:
         self.grid = grid
         self.success_distance = success_distance
         self._graph, self._idx = _grid_graph(grid.navigable)
+        self._open_graph: tuple | None = None  # graph of all non-wall cells, for goal regions
         self._fields: dict[str, np.ndarray] = {}
         self._regions: dict[str, np.ndarray] = {}
 
@@ -216,14 +219,27 @@ class GeodesicMap:
         return sorted(self.grid.footprints)
 
     def goal_region(self, category: str) -> np.ndarray:
+        """Navigable cells within `success_distance` of a footprint of `category`, measured around walls
+        (a bed behind a wall is not "within 1 m" of the next room)."""
         if category not in self._regions:
             fp = self.grid.footprints.get(category)
             if fp is None:
                 self._regions[category] = np.zeros(self.grid.shape, dtype=bool)
             else:
-                dist = ndimage.distance_transform_edt(~fp) * self.grid.cell
-                self._regions[category] = (dist <= self.success_distance) & self.grid.navigable
+                self._regions[category] = self._near(fp) & self.grid.navigable
         return self._regions[category]
+
+    def _near(self, mask: np.ndarray) -> np.ndarray:
+        if self._open_graph is None:
+            self._open_graph = _grid_graph(~self.grid.walls)
+        graph, idx = self._open_graph
+        sources = idx[mask & ~self.grid.walls]
+        near = np.zeros(self.grid.shape, dtype=bool)
+        if len(sources):
+            d = dijkstra(graph, directed=False, indices=sources, min_only=True,
+                         limit=self.success_distance / self.grid.cell + 1e-6)
+            near[~self.grid.walls] = np.isfinite(d)
+        return near
 
     def distance_field(self, category: str) -> np.ndarray:
         """float32 [H, W] geodesic metres to the goal region; inf where unreachable or not navigable."""
@@ -293,8 +309,7 @@ def remove_unreachable_objects(spec: SceneSpec) -> SceneSpec:
             continue
         fp = np.zeros(grid.shape, dtype=bool)
         _rasterise_polygon(fp, full, grid.x0, grid.y0, grid.cell)
-        dist = ndimage.distance_transform_edt(~fp) * grid.cell
-        if ((dist <= geo.success_distance) & grid.navigable).any():
+        if (geo._near(fp) & grid.navigable).any():
             keep.append(obj)
     for k, obj in enumerate(keep):
         obj.object_id = k

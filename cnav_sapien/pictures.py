@@ -105,7 +105,7 @@ def frame_strip(rgbs: list[np.ndarray], depths: list[np.ndarray], path: Path, ma
 
 
 def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split: str = "hm3d", frames: int = 6,
-                          image_size: int | None = None, library: str = "procedural") -> dict[str, Path]:
+                          image_size: int | None = None, library: str = "sh3d") -> dict[str, Path]:
     """Top-down map of house `seed` with one episode, and an egocentric strip along the expert's path."""
     import gymnasium as gym
 

@@ -26,6 +26,7 @@ class Preset:
     image_size: int = 128
     pretrain_houses: int = 8
     max_train_steps: int | None = None
+    library: str = "sh3d"  # furniture: Sweet Home 3D models (procedural where missing) or "procedural"
 
 
 TINY_HOUSE = HouseConfig(min_rooms=3, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)

@@ -17,13 +17,13 @@ from cnav_sapien.cli import run_cli
 class Args:
     image_size: int = 128
     """camera resolution (square)"""
-    steps: int = 300
+    steps: int = 50
     """steps per timing"""
-    repeats: int = 3
-    """alternating env / raw timings; the best of each is reported"""
+    repeats: int = 12
+    """interleaved env / raw timing pairs; medians are reported"""
     preset: str = "tiny"
     """house preset"""
-    library: str = "procedural"
+    library: str = "sh3d"
     """furniture library: procedural or sh3d"""
     json: bool = False
     """print one JSON object instead of a table"""

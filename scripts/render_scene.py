@@ -25,7 +25,7 @@ class Args:
     """frames in the egocentric strip"""
     image_size: int = 128
     """camera resolution (square)"""
-    library: str = "procedural"
+    library: str = "sh3d"
     """furniture library: procedural or sh3d"""
     out: Path = Path("runs/pictures")
     """output folder"""

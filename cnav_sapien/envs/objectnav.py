@@ -73,14 +73,14 @@ class CNavObjectNavEnv(BaseEnv):
     def __init__(self, *args, robot_uids: str = ROBOT_UID, split: str = "hm3d", preset: str = "tiny",
                  house_range: str = "eval", stages: tuple[int, ...] | list[int] = (1,),
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
-                 image_size: int | None = None, library: str = "procedural", obs_mode: str = "rgb+depth",
+                 image_size: int | None = None, library: str | None = None, obs_mode: str = "rgb+depth",
                  expert_observation: bool = False, scene_dir: str | None = None, **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
             raise EnvConfigError(f"unknown house_range {house_range!r} (expected one of: {', '.join(HOUSE_RANGES)})")
         self.house_range = check_house_range(house_range)
-        self.library = library
+        self.library = library or self.preset.library
         self.scene_dir = None if scene_dir is None else str(scene_dir)
         self.expert_observation = bool(expert_observation)
         self.expert: ShortestPathExpert | None = None
@@ -91,7 +91,7 @@ class CNavObjectNavEnv(BaseEnv):
             episodes = load_episode_file(episodes_path)
         else:
             episodes = [e for s in stages for e in get_episodes(split, check_stage(int(s)), house_range, preset,
-                                                                library=library)]
+                                                                library=self.library)]
         if categories is not None:
             unknown = sorted(set(categories) - set(CATEGORY_IDS))
             if unknown:
@@ -286,16 +286,18 @@ class CNavObjectNavEnv(BaseEnv):
         self.scene.sub_scenes[0].update_render()
         camera.take_picture()
         if self._head_shader == "minimal":
-            rgb = torch.from_numpy(camera.get_picture("Color")[None, ..., :3])
-            position = camera.get_picture("PositionSegmentation")
-            depth = torch.from_numpy(position[None, ..., 2:3]).to(torch.float32).mul_(-1e-3)
-        else:
-            sensor = self._get_obs_sensor_data()["head"]
-            rgb = sensor["rgb"][..., :3]
-            depth = sensor["depth"].to(torch.float32)
-            if depth.dtype == torch.int16:
-                depth = depth / 1000.0
-        return rgb, depth.clamp_(0, NAV.depth_max_m)
+            # numpy, not torch: torch's intra-op threads contend with lavapipe's and slow small ops 10x
+            rgb = np.ascontiguousarray(camera.get_picture("Color")[None, ..., :3])
+            z_mm = camera.get_picture("PositionSegmentation")[None, ..., 2:3]
+            depth = np.multiply(z_mm, -1e-3, dtype=np.float32)
+            np.clip(depth, 0.0, NAV.depth_max_m, out=depth)
+            return torch.from_numpy(rgb), torch.from_numpy(depth)
+        sensor = self._get_obs_sensor_data()["head"]
+        rgb = sensor["rgb"][..., :3]
+        depth = sensor["depth"].to(torch.float32)
+        if sensor["depth"].dtype == torch.int16:
+            depth = depth / 1000.0
+        return rgb, depth.clamp(0, NAV.depth_max_m)
 
     def get_obs(self, info=None, unflattened: bool = False):
         rgb, depth = self._render_head()

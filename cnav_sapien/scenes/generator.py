@@ -234,7 +234,7 @@ def _place_objects(rng: np.random.Generator, rooms: list[Room], doors: list[Door
                         placed.append(poly)
                     objects.append(ObjectSpec(
                         object_id=len(objects), category=category, model_id=info.model_id, room_id=room.room_id,
-                        x=round(x, 4), y=round(y, 4), z=0.0, yaw=round(yaw, 6), size=(w, d, h),
+                        x=round(x, 4), y=round(y, 4), z=round(info.elevation, 4), yaw=round(yaw, 6), size=(w, d, h),
                     ))
                     break
     return objects

@@ -1,0 +1,356 @@
+"""Frozen RGB and depth backbones: the inputs of the encoder's projections, computed once per dataset.
+
+Why frozen and cached: the paper keeps CLIP-ResNet50 (RGB) and a PointNav ResNet-50 (depth) frozen, so their
+outputs are features of the data, not of the policy; datasets store `rgb_feat` / `depth_feat` and training
+never runs a backbone. Two RGB backends:
+
+- `load_open_clip_rn50(path)`: the real open_clip RN50 image tower from a local open_clip checkpoint
+  (``.pt``/``.bin`` state dict or ``.safetensors``, e.g. ``open_clip_model.safetensors`` of
+  ``timm/resnet50_clip.openai``); 1024-d. Weights cannot be downloaded here, so a path is required.
+- the default small CNNs (`small_backbones`): RGB -> 512-d, depth -> 128-d, pretrained by
+  `pretrain_backbones` on frames of pretraining houses (visible categories, distance, and a cross-modal
+  contrastive term) and stored as ``weights.pt`` + ``manifest.json`` (sha256, config, data seeds).
+
+Depth always goes through the small depth CNN (no PointNav ResNet-50 checkpoint exists offline).
+
+Examples:
+    >>> import torch
+    >>> from agents.backbones import small_backbones
+    >>> bb = small_backbones()
+    >>> rgb = torch.zeros(2, 128, 128, 3, dtype=torch.uint8); depth = torch.ones(2, 128, 128, 1)
+    >>> [f.shape for f in bb.encode_frames(rgb, depth)]
+    [torch.Size([2, 512]), torch.Size([2, 128])]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from cnav_sapien.constants import NAV, NUM_CATEGORIES
+
+from .files import atomic_torch_save, atomic_write_bytes, sha256_file
+
+BACKBONE_FORMAT = "cnav-backbones/1"
+WEIGHTS_FILE = "weights.pt"
+MANIFEST_FILE = "manifest.json"
+
+
+class BackboneError(ValueError):
+    """A missing, corrupt or mismatched backbone checkpoint; the message names the file."""
+
+
+@dataclass(frozen=True)
+class SmallBackboneConfig:
+    """Shape of the default small RGB and depth CNNs."""
+
+    image_size: int = NAV.image_size
+    rgb_channels: tuple[int, ...] = (32, 64, 128, 256)
+    rgb_dim: int = 512
+    depth_channels: tuple[int, ...] = (16, 32, 64, 128)
+    depth_dim: int = 128
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SmallBackboneConfig:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _conv_stack(in_ch: int, channels: Sequence[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for ch in channels:
+        layers += [
+            nn.Conv2d(in_ch, ch, 3, stride=2, padding=1, bias=False), nn.GroupNorm(8, ch), nn.ReLU(inplace=True),
+            nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.GroupNorm(8, ch), nn.ReLU(inplace=True),
+        ]
+        in_ch = ch
+    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
+
+
+def _resize(x: torch.Tensor, size: int, mode: str) -> torch.Tensor:
+    if x.shape[-2:] == (size, size):
+        return x
+    if mode == "nearest":
+        return F.interpolate(x, size=(size, size), mode="nearest")
+    return F.interpolate(x, size=(size, size), mode=mode, align_corners=False, antialias=True)
+
+
+class SmallRGBNet(nn.Module):
+    """uint8 RGB [N, H, W, 3] -> [N, out_dim]; resizes to `image_size`."""
+
+    def __init__(self, config: SmallBackboneConfig = SmallBackboneConfig()):
+        super().__init__()
+        self.image_size = config.image_size
+        self.out_dim = config.rgb_dim
+        self.convs = _conv_stack(3, config.rgb_channels)
+        self.fc = nn.Linear(config.rgb_channels[-1], config.rgb_dim)
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        x = rgb.permute(0, 3, 1, 2).float().div(255.0).sub(0.5).div(0.25)
+        return self.fc(self.convs(_resize(x, self.image_size, "bilinear")))
+
+
+class SmallDepthNet(nn.Module):
+    """Depth in metres [N, H, W, 1] -> [N, out_dim]; clamps to the sensor range and resizes."""
+
+    def __init__(self, config: SmallBackboneConfig = SmallBackboneConfig()):
+        super().__init__()
+        self.image_size = config.image_size
+        self.out_dim = config.depth_dim
+        self.convs = _conv_stack(1, config.depth_channels)
+        self.fc = nn.Linear(config.depth_channels[-1], config.depth_dim)
+
+    def forward(self, depth: torch.Tensor) -> torch.Tensor:
+        x = depth.permute(0, 3, 1, 2).float().clamp(NAV.depth_min_m, NAV.depth_max_m) / NAV.depth_max_m
+        return self.fc(self.convs(_resize(x, self.image_size, "nearest")))
+
+
+class OpenClipRGB(nn.Module):
+    """The image tower of an open_clip model: uint8 RGB [N, H, W, 3] -> [N, embed_dim], CLIP preprocessing."""
+
+    def __init__(self, visual: nn.Module, *, image_size: int, mean: Sequence[float], std: Sequence[float],
+                 out_dim: int):
+        super().__init__()
+        self.visual = visual
+        self.image_size = image_size
+        self.out_dim = out_dim
+        self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        x = rgb.permute(0, 3, 1, 2).float().div(255.0)
+        x = _resize(x, self.image_size, "bicubic").clamp(0.0, 1.0)
+        x = (x - self.mean) / self.std
+        return self.visual(x.to(next(self.visual.parameters()).dtype)).float()
+
+
+def load_open_clip_rn50(path: str | Path, *, model_name: str = "RN50") -> OpenClipRGB:
+    """The image tower of open_clip `model_name` with weights from the local checkpoint `path`.
+
+    `model_name` may be any open_clip config (a custom one registered with `open_clip.add_model_config`);
+    the checkpoint must hold a full CLIP state dict of that config (strict loading).
+    """
+    import open_clip
+
+    path = Path(path)
+    if not path.is_file():
+        raise BackboneError(f"open_clip checkpoint {path} not found (CLIP weights cannot be downloaded here)")
+    model = open_clip.create_model(model_name, pretrained=None)
+    try:
+        incompatible = open_clip.load_checkpoint(model, str(path), strict=False)
+    except RuntimeError as e:  # shape mismatches: the first line is a header, the second names the tensor
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()] or [type(e).__name__]
+        raise BackboneError(f"open_clip checkpoint {path} does not fit {model_name}: {lines[min(1, len(lines) - 1)]}"
+                            ) from None
+    except Exception as e:  # noqa: BLE001 - anything else means the file is not a loadable state dict
+        raise BackboneError(f"open_clip checkpoint {path} is unreadable ({type(e).__name__})") from None
+    missing, unexpected = incompatible.missing_keys, incompatible.unexpected_keys
+    if missing or unexpected:
+        example = (missing or unexpected)[0]
+        raise BackboneError(f"open_clip checkpoint {path} does not fit {model_name}: {len(missing)} missing and "
+                            f"{len(unexpected)} unexpected keys (e.g. {example!r})")
+    cfg = open_clip.get_model_preprocess_cfg(model)
+    size = cfg["size"]
+    visual = model.visual.eval()
+    return OpenClipRGB(visual, image_size=size[0] if isinstance(size, (tuple, list)) else size,
+                       mean=cfg["mean"], std=cfg["std"], out_dim=model.visual.output_dim)
+
+
+class FrozenBackbones(nn.Module):
+    """An RGB and a depth backbone; `encode_frames` computes the cached `rgb_feat` and `depth_feat`."""
+
+    def __init__(self, rgb: nn.Module, depth: nn.Module, *, kind: str, config: dict | None = None):
+        super().__init__()
+        self.rgb = rgb
+        self.depth = depth
+        self.kind = kind
+        self.config = config or {}
+
+    @property
+    def rgb_dim(self) -> int:
+        return self.rgb.out_dim
+
+    @property
+    def depth_dim(self) -> int:
+        return self.depth.out_dim
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.rgb(rgb), self.depth(depth)
+
+    def encode_frames(self, rgb: torch.Tensor, depth: torch.Tensor, *, batch_size: int = 256
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 RGB [N, H, W, 3] and depth metres [N, H, W, 1] -> (rgb_feat [N, Dv], depth_feat [N, Dd]).
+
+        Batched, no gradients, eval mode; results are float32 on the input's device.
+        """
+        rgb, depth = torch.as_tensor(rgb), torch.as_tensor(depth)
+        if rgb.ndim != 4 or rgb.shape[-1] != 3 or depth.shape != (*rgb.shape[:3], 1):
+            raise BackboneError(f"expected rgb [N,H,W,3] and depth [N,H,W,1], got {tuple(rgb.shape)} and "
+                                f"{tuple(depth.shape)}")
+        device = next(self.parameters()).device
+        was_training = self.training
+        self.eval()
+        rgb_out, depth_out = [], []
+        with torch.inference_mode():
+            for i in range(0, rgb.shape[0], batch_size):
+                r, d = self(rgb[i:i + batch_size].to(device), depth[i:i + batch_size].to(device))
+                rgb_out.append(r.float().to(rgb.device))
+                depth_out.append(d.float().to(rgb.device))
+        self.train(was_training)
+        if not rgb_out:
+            return torch.zeros(0, self.rgb_dim), torch.zeros(0, self.depth_dim)
+        return torch.cat(rgb_out), torch.cat(depth_out)
+
+
+def small_backbones(config: SmallBackboneConfig = SmallBackboneConfig()) -> FrozenBackbones:
+    """The default small RGB and depth CNNs, randomly initialised (pretrain or `load_backbones` them)."""
+    return FrozenBackbones(SmallRGBNet(config), SmallDepthNet(config), kind="small", config=asdict(config))
+
+
+def open_clip_backbones(clip_path: str | Path, depth: SmallDepthNet, *, model_name: str = "RN50") -> FrozenBackbones:
+    """open_clip RN50 for RGB (from `clip_path`) with the project's small depth CNN."""
+    return FrozenBackbones(load_open_clip_rn50(clip_path, model_name=model_name), depth, kind="open_clip",
+                           config={"clip_path": str(clip_path), "model_name": model_name})
+
+
+class BackbonePretrainObjective(nn.Module):
+    """Heads and losses that pretrain the small backbones on rendered frames.
+
+    - which categories are visible: multi-label BCE from [rgb_feat, depth_feat];
+    - distance (metres, NaN where undefined) regression: smooth L1 from [rgb_feat, depth_feat];
+    - self-supervised: symmetric InfoNCE between projections of the RGB and the depth feature of the same
+      frame (each modality must recognise its partner among the batch's frames).
+    """
+
+    def __init__(self, rgb_dim: int, depth_dim: int, *, num_categories: int = NUM_CATEGORIES,
+                 contrastive_dim: int = 128, temperature: float = 0.1, distance_weight: float = 1.0,
+                 contrastive_weight: float = 0.5):
+        super().__init__()
+        self.visible = nn.Linear(rgb_dim + depth_dim, num_categories)
+        self.distance = nn.Linear(rgb_dim + depth_dim, 1)
+        self.rgb_proj = nn.Linear(rgb_dim, contrastive_dim)
+        self.depth_proj = nn.Linear(depth_dim, contrastive_dim)
+        self.temperature = temperature
+        self.distance_weight = distance_weight
+        self.contrastive_weight = contrastive_weight
+
+    def forward(self, rgb_feat: torch.Tensor, depth_feat: torch.Tensor, visible: torch.Tensor,
+                distance: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        joint = torch.cat([F.relu(rgb_feat), F.relu(depth_feat)], dim=-1)
+        bce = F.binary_cross_entropy_with_logits(self.visible(joint), visible.float())
+        valid = torch.isfinite(distance)
+        pred = self.distance(joint).squeeze(-1)
+        dist = F.smooth_l1_loss(pred[valid], distance[valid]) if valid.any() else pred.sum() * 0.0
+        zr = F.normalize(self.rgb_proj(rgb_feat), dim=-1)
+        zd = F.normalize(self.depth_proj(depth_feat), dim=-1)
+        logits = zr @ zd.T / self.temperature
+        target = torch.arange(len(zr), device=zr.device)
+        nce = 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
+        loss = bce + self.distance_weight * dist + self.contrastive_weight * nce
+        return loss, {"loss": loss.item(), "visible_bce": bce.item(), "distance": dist.item(), "nce": nce.item()}
+
+
+def _collate_frames(items: list) -> tuple[torch.Tensor, ...]:
+    if isinstance(items[0], dict):
+        items = [(it["rgb"], it["depth"], it["visible"], it["distance"]) for it in items]
+    rgb, depth, visible, distance = zip(*items, strict=True)
+    return (torch.stack([torch.as_tensor(x) for x in rgb]), torch.stack([torch.as_tensor(x) for x in depth]),
+            torch.stack([torch.as_tensor(x) for x in visible]).float(),
+            torch.as_tensor([float(x) for x in distance]))
+
+
+def pretrain_backbones(
+    frames_dataset: Dataset, *, config: SmallBackboneConfig = SmallBackboneConfig(), epochs: int = 10,
+    batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 1e-4, seed: int = 0,
+    data_seeds: Sequence[int] = (), out_dir: str | Path | None = None, device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> tuple[FrozenBackbones, dict]:
+    """Pretrain the small backbones on `frames_dataset` and (with `out_dir`) save weights + manifest there.
+
+    `frames_dataset[i]` is `(rgb uint8 [H,W,3], depth metres [H,W,1], visible multi-hot [NUM_CATEGORIES],
+    distance float)` or a dict with those keys. Returns the backbones and the training summary
+    (the manifest's ``pretrain`` entry). Cosine learning-rate decay, AdamW.
+    """
+    torch.manual_seed(seed)
+    backbones = small_backbones(config).to(device)
+    objective = BackbonePretrainObjective(backbones.rgb_dim, backbones.depth_dim).to(device)
+    params = [*backbones.parameters(), *objective.parameters()]
+    optim = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+    loader = DataLoader(frames_dataset, batch_size=batch_size, shuffle=True, drop_last=len(frames_dataset) > batch_size,
+                        collate_fn=_collate_frames, generator=torch.Generator().manual_seed(seed))
+    total = max(1, epochs * len(loader))
+    sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
+    backbones.train()
+    logs: dict[str, float] = {}
+    bar = tqdm(total=total, desc="pretrain backbones", disable=not progress)
+    for _ in range(epochs):
+        for rgb, depth, visible, distance in loader:
+            rgb_feat, depth_feat = backbones(rgb.to(device), depth.to(device))
+            loss, logs = objective(rgb_feat, depth_feat, visible.to(device), distance.to(device))
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            optim.step()
+            sched.step()
+            bar.update(1)
+            bar.set_postfix(loss=f"{logs['loss']:.3f}")
+    bar.close()
+    backbones.eval().requires_grad_(False)
+    summary = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "frames": len(frames_dataset),
+               "steps": total, "final": logs}
+    if out_dir is not None:
+        save_backbones(out_dir, backbones, data_seeds=data_seeds, pretrain=summary)
+    return backbones, summary
+
+
+def save_backbones(out_dir: str | Path, backbones: FrozenBackbones, *, data_seeds: Sequence[int] = (),
+                   pretrain: dict | None = None) -> Path:
+    """Write `weights.pt` then `manifest.json` (format, config, sha256 of the weights, data seeds)."""
+    if backbones.kind != "small":
+        raise BackboneError(f"only small backbones are saved (got kind {backbones.kind!r}); "
+                            "open_clip weights stay in their own checkpoint")
+    out_dir = Path(out_dir)
+    weights = out_dir / WEIGHTS_FILE
+    atomic_torch_save({k: v.cpu() for k, v in backbones.state_dict().items()}, weights)
+    manifest = {"format": BACKBONE_FORMAT, "kind": backbones.kind, "config": backbones.config,
+                "weights": WEIGHTS_FILE, "sha256": sha256_file(weights), "data_seeds": [int(s) for s in data_seeds],
+                "pretrain": pretrain or {}}
+    atomic_write_bytes(out_dir / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
+    return out_dir
+
+
+def read_manifest(weights_dir: str | Path) -> dict:
+    path = Path(weights_dir) / MANIFEST_FILE
+    if not path.is_file():
+        raise BackboneError(f"backbone manifest {path} not found")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise BackboneError(f"backbone manifest {path} is not valid JSON ({e.msg})") from None
+    if manifest.get("format") != BACKBONE_FORMAT:
+        raise BackboneError(f"backbone manifest {path} has format {manifest.get('format')!r} "
+                            f"(expected {BACKBONE_FORMAT!r})")
+    return manifest
+
+
+def load_backbones(weights_dir: str | Path, *, device: str | torch.device = "cpu") -> FrozenBackbones:
+    """Small backbones from `weights_dir` (written by `save_backbones`), frozen; checks the sha256 first."""
+    manifest = read_manifest(weights_dir)
+    weights = Path(weights_dir) / manifest["weights"]
+    if not weights.is_file():
+        raise BackboneError(f"backbone weights {weights} not found")
+    digest = sha256_file(weights)
+    if digest != manifest["sha256"]:
+        raise BackboneError(f"backbone weights {weights} sha256 {digest[:12]}... does not match the manifest's "
+                            f"{manifest['sha256'][:12]}... (corrupt or replaced file)")
+    backbones = small_backbones(SmallBackboneConfig.from_dict(manifest["config"]))
+    backbones.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+    return backbones.to(device).eval().requires_grad_(False)

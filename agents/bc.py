@@ -1,0 +1,216 @@
+"""Behaviour cloning: the inflection-weighted loss, the optimiser and schedule of the paper, the training
+loop the continual strategies hook into, and policy checkpoints.
+
+Loss (paper eq. for L_curr and L_FR): per trajectory, (1/L) sum_t -w_t log pi(a_t | h_1..t) with
+w_t = 1 + gamma * 1[a_t != a_{t-1}] (gamma = 3.48, w at the first step = 1), L the number of valid steps;
+the batch loss is the mean over trajectories with at least one valid step. a_{t-1} is the previous entry of
+the same row, so replayed keyframe sequences are weighted by their own transitions.
+
+Optimisation (paper Sec. 5.1 and appendix A): AdamW, linear warm-up over 1,000 steps to lr (3e-4; LLM 1e-4
+with weight decay 0.1), then linear decay to 0 at the last step. Runs shorter than 10,000 steps warm up over
+their first 10 % instead (a 300-step test run would otherwise never reach lr).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from cnav_sapien.constants import NUM_ACTIONS, PAPER
+
+from .files import atomic_torch_save, state_dict_digest
+from .policy import NavPolicy, PolicyConfig
+from .registry import check_arch, make_policy
+
+CHECKPOINT_FORMAT = "cnav-policy/1"
+ExtraLoss = Callable[[NavPolicy, Mapping[str, torch.Tensor], dict], tuple[torch.Tensor, dict[str, float]]]
+
+
+class PolicyCheckpointError(ValueError):
+    """A policy checkpoint that is unreadable, corrupt, or of another architecture."""
+
+
+def inflection_weights(actions: torch.Tensor, mask: torch.Tensor, gamma: float = PAPER.inflection_gamma
+                       ) -> torch.Tensor:
+    """w [B, T]: 1 + gamma where a_t != a_{t-1} (t >= 1), 1 elsewhere, 0 on invalid steps."""
+    changed = torch.zeros_like(actions, dtype=torch.bool)
+    changed[:, 1:] = actions[:, 1:] != actions[:, :-1]
+    return (1.0 + gamma * changed.float()) * mask.float()
+
+
+def bc_loss(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor,
+            gamma: float = PAPER.inflection_gamma) -> torch.Tensor:
+    """Inflection-weighted cross-entropy of logits [B, T, A] against actions [B, T] on valid steps."""
+    mask = mask.bool()
+    weights = inflection_weights(actions, mask, gamma)
+    targets = actions.clamp(0, NUM_ACTIONS - 1).flatten().long()  # padding may hold any value
+    nll = F.cross_entropy(logits.float().flatten(0, 1), targets, reduction="none")
+    per_step = nll.view_as(weights) * weights
+    lengths = mask.sum(1)
+    rows = lengths > 0
+    if not rows.any():
+        return logits.sum() * 0.0
+    return (per_step.sum(1)[rows] / lengths[rows]).mean()
+
+
+def make_optimizer(policy: NavPolicy, *, lr: float | None = None, weight_decay: float | None = None
+                   ) -> torch.optim.AdamW:
+    """AdamW over the trainable parameters; defaults: the paper's lr (LLM: 1e-4, weight decay 0.1)."""
+    llm = policy.arch == "llm"
+    lr = lr if lr is not None else (PAPER.lr_llm if llm else PAPER.lr)
+    if weight_decay is None:
+        weight_decay = PAPER.weight_decay_llm if llm else 0.01
+    params = [p for p in policy.parameters() if p.requires_grad]
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+
+
+def warmup_steps_for(total_steps: int, warmup_steps: int = PAPER.warmup_steps) -> int:
+    return min(warmup_steps, max(1, total_steps // 10))
+
+
+def warmup_linear_decay(optimizer: torch.optim.Optimizer, total_steps: int, warmup_steps: int | None = None
+                        ) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up to the optimiser's lr over `warmup_steps` (default `warmup_steps_for(total_steps)`),
+    then linear decay to 0 at `total_steps`."""
+    warmup = warmup_steps_for(total_steps) if warmup_steps is None else max(1, warmup_steps)
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        return max(0.0, (total_steps - step) / max(1, total_steps - warmup))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> Mapping[str, torch.Tensor]:
+    if hasattr(batch, "to"):
+        return batch.to(device)
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def _batches(dataloader_fn: Callable[[], Iterable], steps: int):
+    done = 0
+    while done < steps:
+        empty = True
+        for batch in dataloader_fn():
+            empty = False
+            yield batch
+            done += 1
+            if done >= steps:
+                return
+        if empty:
+            raise ValueError("dataloader_fn() yielded no batch")
+
+
+def train_bc(
+    policy: NavPolicy, dataloader_fn: Callable[[], Iterable[Mapping[str, torch.Tensor]]], *,
+    steps: int | None = None, epochs: int | None = None, lr: float | None = None,
+    weight_decay: float | None = None, warmup_steps: int | None = None, grad_clip: float | None = 1.0,
+    gamma: float = PAPER.inflection_gamma, extra_loss: ExtraLoss | None = None,
+    device: str | torch.device | None = None, progress: bool = True, log_every: int = 10,
+    on_log: Callable[[dict[str, float]], None] | None = None,
+) -> dict:
+    """Behaviour-clone `policy` on batches from `dataloader_fn()` (called again for every epoch).
+
+    Give `steps`, or `epochs` with a sized iterable. `extra_loss(policy, batch, out)` -> (loss, logs) is
+    added to the BC loss (`out` is `policy(batch)`: features and logits); continual strategies put their
+    distillation / replay terms there. Every `log_every` steps `on_log` receives the running logs.
+    Returns {"steps", "seconds", "steps_per_second", "final": last logs, "history": [logs ...]}.
+    """
+    if steps is None:
+        if epochs is None:
+            raise ValueError("train_bc needs steps or epochs")
+        steps = epochs * len(dataloader_fn())
+    device = torch.device(device) if device is not None else next(policy.parameters()).device
+    policy.to(device).train()
+    optimizer = make_optimizer(policy, lr=lr, weight_decay=weight_decay)
+    scheduler = warmup_linear_decay(optimizer, steps, warmup_steps)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    history: list[dict[str, float]] = []
+    logs: dict[str, float] = {}
+    start = time.perf_counter()
+    bar = tqdm(total=steps, desc=f"bc {policy.arch}", disable=not progress)
+    for step, batch in enumerate(_batches(dataloader_fn, steps), start=1):
+        batch = _to_device(batch, device)
+        out = policy(batch)
+        loss = bc_loss(out["logits"], batch["action"], batch["mask"], gamma)
+        logs = {"bc_loss": loss.item()}
+        if extra_loss is not None:
+            extra, extra_logs = extra_loss(policy, batch, out)
+            loss = loss + extra
+            logs.update(extra_logs)
+        logs["loss"] = loss.item()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(params, grad_clip)
+        optimizer.step()
+        scheduler.step()
+        logs["lr"] = scheduler.get_last_lr()[0]
+        bar.update(1)
+        if step % log_every == 0 or step == steps:
+            bar.set_postfix(loss=f"{logs['loss']:.3f}")
+            history.append({"step": step, **logs})
+            if on_log is not None:
+                on_log(history[-1])
+    bar.close()
+    seconds = time.perf_counter() - start
+    return {"steps": steps, "seconds": seconds, "steps_per_second": steps / max(seconds, 1e-9), "final": logs,
+            "history": history}
+
+
+def save_policy(path: str | Path, policy: NavPolicy, config: PolicyConfig | None = None, *,
+                extra: dict | None = None) -> Path:
+    """Write arch, config, weights and their sha256 atomically to `path`.
+
+    `config` is the PolicyConfig the policy was built with (default: `policy.config`); a different one is
+    refused, so that `load_policy` rebuilds exactly this model. `extra` (JSON-like) is stored alongside.
+    """
+    config = config or policy.config
+    if config != policy.config:
+        raise PolicyCheckpointError(f"save_policy: config {config} is not the policy's own config {policy.config}")
+    state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
+    payload = {"format": CHECKPOINT_FORMAT, "arch": policy.arch, "config": config.to_dict(), "state_dict": state,
+               "sha256": state_dict_digest(state), "extra": extra or {}}
+    atomic_torch_save(payload, path)
+    return Path(path)
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The verified checkpoint dict (format, arch, config, state_dict, sha256, extra)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyCheckpointError(f"policy checkpoint {path} not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means the file is unusable
+        raise PolicyCheckpointError(f"policy checkpoint {path} is unreadable ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise PolicyCheckpointError(f"policy checkpoint {path} is not a {CHECKPOINT_FORMAT} file")
+    digest = state_dict_digest(payload["state_dict"])
+    if digest != payload["sha256"]:
+        raise PolicyCheckpointError(f"policy checkpoint {path} is corrupt (weights sha256 {digest[:12]}... "
+                                    f"!= recorded {payload['sha256'][:12]}...)")
+    return payload
+
+
+def load_policy(path: str | Path, arch: str | None = None, *, map_location: str | torch.device = "cpu"
+                ) -> NavPolicy:
+    """Rebuild the checkpoint's policy and load its weights; with `arch`, refuse a checkpoint of another arch."""
+    payload = read_checkpoint(path)
+    stored = payload["arch"]
+    if arch is not None and check_arch(arch) != stored:
+        raise PolicyCheckpointError(f"policy checkpoint {path} holds arch {stored!r}, not {arch!r}")
+    policy = make_policy(stored, PolicyConfig.from_dict(payload["config"]))
+    try:
+        policy.load_state_dict(payload["state_dict"])
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[0]
+        raise PolicyCheckpointError(f"policy checkpoint {path} does not fit its own arch {stored!r}: {first}"
+                                    ) from None
+    return policy.to(map_location)

@@ -1,0 +1,74 @@
+"""`make_policy(arch, config)`: the one place that knows which encoder and decoder each arch uses.
+
+| arch        | encoder parts (dims)                              | decoder                                  |
+|-------------|---------------------------------------------------|------------------------------------------|
+| rnn         | rgb 256, depth 128, pose 64, prev 32, goal 32     | 2-layer LSTM                             |
+| transformer | same (512)                                        | 4-layer causal transformer               |
+| bev         | same + egocentric map CNN (bev_dim)               | 4-layer causal transformer               |
+| llm         | rgb 400, depth 400, pose 64, prev 32 (896)        | Qwen2 over prompt + observation slots    |
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cnav_sapien.constants import PAPER
+
+from .decoders.bev import BevDecoder
+from .decoders.llm import LLMDecoder, SmallLLMConfig
+from .decoders.rnn import RNNDecoder
+from .decoders.transformer import TransformerDecoder
+from .encoder import MultimodalEncoder
+from .files import GOAL_EMBEDDINGS_PATH, TOKENIZER_DIR
+from .goal_text import load_goal_embeddings
+from .policy import NavPolicy, PolicyConfig, PolicyError
+
+ARCHS: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")
+
+
+def check_arch(arch: str) -> str:
+    if arch not in ARCHS:
+        raise PolicyError(f"unknown arch {arch!r} (expected one of: {', '.join(ARCHS)})")
+    return arch
+
+
+def make_encoder(arch: str, config: PolicyConfig) -> MultimodalEncoder:
+    check_arch(arch)
+    if arch == "llm":
+        return MultimodalEncoder(rgb_dim=config.rgb_dim, depth_dim=config.depth_dim,
+                                 proj_dims=PAPER.proj_dims_llm, goal=None)
+    table = None
+    if config.goal_embedding == "text":
+        table = load_goal_embeddings(Path(config.goal_embeddings_path or GOAL_EMBEDDINGS_PATH))
+    return MultimodalEncoder(
+        rgb_dim=config.rgb_dim, depth_dim=config.depth_dim, proj_dims=PAPER.proj_dims,
+        goal=config.goal_embedding, goal_table=table, bev_dim=config.bev_dim if arch == "bev" else 0,
+        bev_channels=config.bev_channels, bev_size=config.bev_size,
+    )
+
+
+def make_policy(arch: str, config: PolicyConfig | None = None) -> NavPolicy:
+    """A freshly initialised policy of `arch` (one of ARCHS) built from `config` (defaults: PolicyConfig())."""
+    config = config or PolicyConfig()
+    try:
+        encoder = make_encoder(arch, config)
+        d = encoder.out_dim
+        if arch == "rnn":
+            decoder = RNNDecoder(d, hidden=config.rnn_hidden, layers=config.rnn_layers)
+        elif arch in ("transformer", "bev"):
+            kwargs = dict(d_model=config.d_model, layers=config.transformer_layers, num_heads=config.num_heads,
+                          ff_dim=config.ff_dim, dropout=config.dropout, positions=config.positions,
+                          max_len=config.max_len)
+            decoder = (BevDecoder(d, map_dim=config.bev_dim, **kwargs) if arch == "bev"
+                       else TransformerDecoder(d, **kwargs))
+        else:
+            small = SmallLLMConfig(hidden_size=config.llm_hidden, num_layers=config.llm_layers,
+                                   num_heads=config.llm_heads, num_kv_heads=config.llm_kv_heads,
+                                   intermediate_size=config.llm_intermediate)
+            decoder = LLMDecoder(d, llm_path=config.llm_path, small=small, dtype=config.llm_dtype,
+                                 tokenizer_path=Path(config.tokenizer_path or TOKENIZER_DIR))
+    except PolicyError:
+        raise
+    except ValueError as e:
+        raise PolicyError(f"cannot build arch {arch!r}: {e}") from None
+    return NavPolicy(arch, config, encoder, decoder)

@@ -1,0 +1,137 @@
+"""Frozen backbones: the small CNNs, their pretraining and manifest-checked weights, open_clip RN50 loading."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from torch.utils.data import Dataset
+
+from agents.backbones import (
+    BackboneError,
+    SmallBackboneConfig,
+    load_backbones,
+    load_open_clip_rn50,
+    open_clip_backbones,
+    pretrain_backbones,
+    save_backbones,
+    small_backbones,
+)
+from cnav_sapien.constants import NUM_CATEGORIES
+
+SMALL = SmallBackboneConfig(image_size=32, rgb_channels=(8, 16, 32), rgb_dim=32, depth_channels=(8, 16),
+                            depth_dim=16)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+class SquaresDataset(Dataset):
+    """Frames with a coloured square per visible category (colour = category) and a depth plane."""
+
+    def __init__(self, n: int, seed: int = 0):
+        g = torch.Generator().manual_seed(seed)
+        self.items = []
+        for _ in range(n):
+            rgb = torch.zeros(32, 32, 3, dtype=torch.uint8)
+            visible = torch.zeros(NUM_CATEGORIES)
+            for c in torch.randperm(4, generator=g)[: int(torch.randint(1, 3, (1,), generator=g))].tolist():
+                y, x = torch.randint(0, 24, (2,), generator=g).tolist()
+                rgb[y:y + 8, x:x + 8] = torch.tensor([60 * (c + 1), 255 - 60 * c, 40 * c], dtype=torch.uint8)
+                visible[c] = 1
+            distance = float(torch.rand(1, generator=g) * 5 + 0.5)
+            depth = torch.full((32, 32, 1), distance)
+            self.items.append((rgb, depth, visible, distance if visible[0] else float("nan")))
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i):
+        return self.items[i]
+
+
+def test_small_backbones_encode_frames_default_shapes():
+    bb = small_backbones()
+    rgb = torch.randint(0, 256, (5, 128, 128, 3), dtype=torch.uint8)
+    depth = torch.rand(5, 128, 128, 1) * 10
+    rgb_feat, depth_feat = bb.encode_frames(rgb, depth, batch_size=2)
+    assert rgb_feat.shape == (5, 512) and depth_feat.shape == (5, 128)
+    assert not rgb_feat.requires_grad
+    one, _ = bb.encode_frames(rgb[:1], depth[:1])
+    torch.testing.assert_close(one, rgb_feat[:1], rtol=0, atol=1e-5)  # batching does not change results
+    with pytest.raises(BackboneError, match="expected rgb"):
+        bb.encode_frames(rgb, depth[..., 0])
+
+
+def test_pretrain_save_load_and_hash_check(tmp_path):
+    frames = SquaresDataset(96)
+    _, first = pretrain_backbones(frames, config=SMALL, epochs=1, batch_size=32, seed=0, progress=False)
+    bb, summary = pretrain_backbones(frames, config=SMALL, epochs=12, batch_size=32, seed=0,
+                                     data_seeds=[2_000_000, 2_000_001], out_dir=tmp_path, progress=False)
+    assert summary["final"]["visible_bce"] < first["final"]["visible_bce"]
+    assert summary["final"]["loss"] < first["final"]["loss"]
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["data_seeds"] == [2_000_000, 2_000_001] and manifest["config"]["rgb_dim"] == 32
+    loaded = load_backbones(tmp_path)
+    rgb = torch.stack([frames[i][0] for i in range(4)])
+    depth = torch.stack([frames[i][1] for i in range(4)])
+    for a, b in zip(loaded.encode_frames(rgb, depth), bb.encode_frames(rgb, depth), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    weights = tmp_path / "weights.pt"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(BackboneError) as e:
+        load_backbones(tmp_path)
+    assert "does not match the manifest" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_missing_manifest(tmp_path):
+    with pytest.raises(BackboneError, match="manifest .* not found"):
+        load_backbones(tmp_path)
+
+
+def test_open_clip_rn50_from_a_local_checkpoint(tmp_path):
+    """A randomly initialised RN50 saved as a state dict loads through the same code as real weights."""
+    import open_clip
+
+    torch.manual_seed(0)
+    reference = open_clip.create_model("RN50", pretrained=None).eval()
+    path = tmp_path / "rn50.pt"
+    torch.save(reference.state_dict(), path)
+    depth = small_backbones().depth
+    bb = open_clip_backbones(path, depth)
+    assert bb.rgb_dim == 1024 and bb.depth_dim == 128
+    rgb = torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8)
+    rgb_feat, depth_feat = bb.encode_frames(rgb, torch.rand(2, 128, 128, 1))
+    assert rgb_feat.shape == (2, 1024) and depth_feat.shape == (2, 128)
+    x = torch.nn.functional.interpolate(rgb.permute(0, 3, 1, 2).float() / 255, size=(224, 224), mode="bicubic",
+                                        antialias=True).clamp(0, 1)
+    mean = torch.tensor(open_clip.OPENAI_DATASET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(open_clip.OPENAI_DATASET_STD).view(1, 3, 1, 1)
+    with torch.no_grad():
+        expected = reference.encode_image((x - mean) / std)
+    torch.testing.assert_close(rgb_feat, expected, rtol=1e-4, atol=1e-4)
+
+
+def test_open_clip_errors(tmp_path):
+    with pytest.raises(BackboneError, match="not found"):
+        load_open_clip_rn50(tmp_path / "nothing.pt")
+    wrong = tmp_path / "wrong.pt"
+    torch.save({"visual.conv1.weight": torch.zeros(1)}, wrong)
+    with pytest.raises(BackboneError, match="does not fit RN50") as e:
+        load_open_clip_rn50(wrong)
+    assert "\n" not in str(e.value)
+
+
+def test_save_refuses_open_clip_kind(tmp_path):
+    bb = small_backbones(SMALL)
+    bb.kind = "open_clip"
+    with pytest.raises(BackboneError, match="only small backbones are saved"):
+        save_backbones(tmp_path, bb)

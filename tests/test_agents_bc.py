@@ -1,0 +1,152 @@
+"""Behaviour cloning: the inflection-weighted loss, the schedule, learning a toy task, checkpoints."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from agents.bc import (
+    PolicyCheckpointError,
+    bc_loss,
+    inflection_weights,
+    load_policy,
+    make_optimizer,
+    save_policy,
+    train_bc,
+    warmup_linear_decay,
+)
+from agents.policy import PolicyConfig
+from agents.registry import ARCHS, make_policy
+from agents.synthetic import random_batch, toy_batch
+from cnav_sapien.constants import PAPER
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Small models train faster on one thread than on two contended ones."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+TINY = PolicyConfig(rgb_dim=16, depth_dim=8, rnn_hidden=64, d_model=64, num_heads=4, ff_dim=128,
+                    transformer_layers=2, bev_dim=16, bev_size=16, llm_hidden=64, llm_layers=2, llm_heads=4,
+                    llm_kv_heads=2, llm_intermediate=128)
+
+
+def test_inflection_weights_by_hand():
+    actions = torch.tensor([[1, 1, 2, 2, 1, 0]])
+    mask = torch.tensor([[True, True, True, True, True, False]])
+    g = PAPER.inflection_gamma
+    expected = torch.tensor([[1.0, 1.0, 1 + g, 1.0, 1 + g, 0.0]])
+    torch.testing.assert_close(inflection_weights(actions, mask), expected)
+
+
+def test_bc_loss_by_hand():
+    """Row 0: 3 valid steps, inflection at t=1; row 1: 1 valid step; row 2: empty (ignored)."""
+    g = PAPER.inflection_gamma
+    logits = torch.zeros(3, 3, 6)
+    logits[0, 0, 1] = 2.0  # p(a=1) = e^2 / (e^2 + 5)
+    actions = torch.tensor([[1, 3, 3], [0, 5, 5], [2, 2, 2]])
+    mask = torch.tensor([[True, True, True], [True, False, False], [False, False, False]])
+    nll_peaked = -math.log(math.exp(2) / (math.exp(2) + 5))
+    nll_uniform = math.log(6)
+    row0 = (nll_peaked + (1 + g) * nll_uniform + nll_uniform) / 3
+    row1 = nll_uniform / 1
+    assert bc_loss(logits, actions, mask).item() == pytest.approx((row0 + row1) / 2, rel=1e-6)
+
+
+def test_warmup_then_linear_decay():
+    param = torch.nn.Parameter(torch.zeros(1))
+    opt = torch.optim.AdamW([param], lr=1.0)
+    sched = warmup_linear_decay(opt, total_steps=3000, warmup_steps=PAPER.warmup_steps)
+    lrs = []
+    for _ in range(3000):
+        lrs.append(sched.get_last_lr()[0])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(1 / 1000)
+    assert lrs[999] == pytest.approx(1.0)
+    assert lrs[2000] == pytest.approx(0.5)
+    assert lrs[-1] == pytest.approx(1 / 2000)
+    short = warmup_linear_decay(torch.optim.AdamW([param], lr=1.0), total_steps=300)
+    assert short.lr_lambdas[0](29) == pytest.approx(1.0)  # 10 % warm-up for short runs
+
+
+def test_llm_optimizer_uses_the_paper_lr_and_weight_decay():
+    opt = make_optimizer(make_policy("llm", TINY))
+    assert opt.param_groups[0]["lr"] == PAPER.lr_llm
+    assert opt.param_groups[0]["weight_decay"] == PAPER.weight_decay_llm
+    assert make_optimizer(make_policy("rnn", TINY)).param_groups[0]["lr"] == PAPER.lr
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_each_arch_learns_a_toy_task(arch):
+    torch.manual_seed(0)
+    policy = make_policy(arch, TINY)
+    steps = 200
+    data = [toy_batch(arch, TINY, batch_size=16, steps=10, seed=s) for s in range(8)]
+    result = train_bc(policy, lambda: data, steps=steps, lr=3e-3, progress=False)
+    assert result["steps"] == steps
+    test = toy_batch(arch, TINY, batch_size=32, steps=10, seed=100)
+    policy.eval()
+    with torch.no_grad():
+        accuracy = (policy(test)["logits"].argmax(-1) == test["action"]).float().mean().item()
+    assert accuracy > 0.9, f"{arch}: accuracy {accuracy:.2f} after {steps} steps"
+
+
+def test_extra_loss_hook_and_logs():
+    policy = make_policy("transformer", TINY)
+    data = [random_batch("transformer", TINY, batch_size=4, steps=6)]
+    seen = []
+
+    def extra(pol, batch, out):
+        assert set(out) == {"features", "logits"}
+        penalty = out["features"].pow(2).mean()
+        return 0.1 * penalty, {"penalty": penalty.item()}
+
+    result = train_bc(policy, lambda: data, epochs=5, extra_loss=extra, progress=False, log_every=1,
+                      on_log=seen.append)
+    assert result["steps"] == 5 and len(seen) == 5
+    assert {"bc_loss", "penalty", "loss", "lr"} <= set(result["final"])
+    assert result["final"]["loss"] == pytest.approx(result["final"]["bc_loss"] + 0.1 * result["final"]["penalty"])
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_checkpoint_round_trip(tmp_path, arch):
+    policy = make_policy(arch, TINY).eval()
+    path = save_policy(tmp_path / f"{arch}.pt", policy, TINY, extra={"stage": 1})
+    loaded = load_policy(path, arch).eval()
+    assert loaded.arch == arch and loaded.config == TINY
+    batch = random_batch(arch, TINY, batch_size=2, steps=5)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(batch)["logits"], policy(batch)["logits"], rtol=0, atol=0)
+
+
+def test_checkpoint_refuses_another_arch(tmp_path):
+    path = save_policy(tmp_path / "rnn.pt", make_policy("rnn", TINY))
+    with pytest.raises(PolicyCheckpointError) as e:
+        load_policy(path, "transformer")
+    assert str(e.value) == f"policy checkpoint {path} holds arch 'rnn', not 'transformer'"
+
+
+def test_checkpoint_refuses_corrupt_files(tmp_path):
+    path = save_policy(tmp_path / "p.pt", make_policy("rnn", TINY))
+    data = bytearray(path.read_bytes())
+    flipped = tmp_path / "flipped.pt"
+    data[int(len(data) * 0.6)] ^= 0xFF  # inside the weights: torch.load alone would not notice
+    flipped.write_bytes(bytes(data))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:1000])
+    for bad, message in ((flipped, "is corrupt"), (truncated, "is unreadable"), (tmp_path / "no.pt", "not found")):
+        with pytest.raises(PolicyCheckpointError, match=message) as e:
+            load_policy(bad)
+        assert "\n" not in str(e.value)
+
+
+def test_save_refuses_a_foreign_config(tmp_path):
+    with pytest.raises(PolicyCheckpointError, match="is not the policy's own config"):
+        save_policy(tmp_path / "p.pt", make_policy("rnn", TINY), PolicyConfig())
