@@ -67,14 +67,17 @@ def sample_start(house, category: str, rng: np.random.Generator, dist_range: tup
 
 
 def generate_episodes(split: str, stage: int, house_range: str, preset: Preset, per_category: int,
-                      seed: int = 0, library: str = "procedural") -> list[Episode]:
-    """`per_category` episodes for each new category of `stage`, deterministic in all arguments."""
+                      seed: int = 0, library: str = "procedural", skip_missing: bool = False) -> list[Episode]:
+    """`per_category` episodes for each new category of `stage`, deterministic in all arguments
+    (`skip_missing`: leave out categories no house of the range holds, instead of refusing)."""
     seeds = house_seeds(preset, house_range)
     episodes: list[Episode] = []
     for category in stage_categories(split, stage):
         rng = np.random.default_rng([EPISODES_VERSION, seed, stage, sum(map(ord, category)),
                                      sum(map(ord, house_range))])
         with_cat = [s for s in seeds if category in load_house(s, preset.house, library).spec.categories()]
+        if not with_cat and skip_missing:
+            continue
         if not with_cat:
             raise EpisodeError(f"no {house_range} house of preset {preset.name!r} contains a {category!r}; "
                                f"raise the preset's number of houses")

@@ -48,7 +48,8 @@ class CNavObjectNavEnv(BaseEnv):
 
     **Observation** (batched; `CPUGymWrapper` removes the batch dimension): `rgb` uint8 [H, W, 3],
     `depth` float32 [H, W, 1] metres, `gps` float32 [2] (forward, left) metres in the start frame,
-    `compass` float32 [1] radians relative to the start heading, `objectgoal` int64 [1] (index into
+    `compass` float32 [1] radians relative to the start heading, `tilt` float32 [1] camera tilt (radians,
+    up positive; proprioception, used by the BEV map), `objectgoal` int64 [1] (index into
     `cnav_sapien.constants.CATEGORIES`; `env.unwrapped.goal_name` gives the name), `prev_action` int64 [1]
     (6 = none yet); with `expert_observation=True` also `expert_action` int64 [1], the shortest-path
     expert's action (privileged; used to collect demonstrations in worker processes).
@@ -140,6 +141,7 @@ class CNavObjectNavEnv(BaseEnv):
             "depth": gym.spaces.Box(0.0, NAV.depth_max_m, (s, s, 1), np.float32),
             "gps": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
             "compass": gym.spaces.Box(-math.pi, math.pi, (1,), np.float32),
+            "tilt": gym.spaces.Box(-math.pi / 2, math.pi / 2, (1,), np.float32),
             "objectgoal": gym.spaces.Box(0, len(CATEGORY_IDS) - 1, (1,), np.int64),
             "prev_action": gym.spaces.Box(0, NO_PREV_ACTION, (1,), np.int64),
             **({"expert_action": gym.spaces.Box(0, NUM_ACTIONS - 1, (1,), np.int64)} if self.expert_observation else {}),
@@ -313,6 +315,7 @@ class CNavObjectNavEnv(BaseEnv):
             depth=depth,
             gps=torch.tensor([[c * dx + s * dy, -s * dx + c * dy]], dtype=torch.float32),
             compass=torch.tensor([[wrap_angle(yaw - ep.start_yaw)]], dtype=torch.float32),
+            tilt=torch.tensor([[self._pose[3]]], dtype=torch.float32),
             objectgoal=torch.tensor([[CATEGORY_IDS[ep.goal_category]]], dtype=torch.int64),
             prev_action=torch.tensor([[self._prev_action]], dtype=torch.int64),
             **extra,
@@ -348,6 +351,19 @@ class CNavObjectNavEnv(BaseEnv):
         super().set_state_dict({k: v for k, v in state.items() if k != "cnav"}, env_idx)
         if cnav is not None:
             self._apply_pose()
+
+    def visible_objects(self, min_pixels: int = 20) -> dict[int, tuple[int, float]]:
+        """Objects in the last rendered frame: {object_id: (pixels, median depth m)} (segmentation labels)."""
+        camera = self._sensors["head"].camera._render_cameras[0]
+        picture = camera.get_picture("PositionSegmentation")
+        seg, depth = picture[..., 3], -picture[..., 2].astype(np.float32) / 1000.0
+        out = {}
+        for obj, actor in zip(self.house.spec.objects, self.house_actors["objects"], strict=True):
+            mask = seg == int(actor.per_scene_id[0])
+            n = int(mask.sum())
+            if n >= min_pixels:
+                out[obj.object_id] = (n, float(np.median(depth[mask])))
+        return out
 
     # ---------------------------------------------------------------- helpers for the expert and tools
     @property

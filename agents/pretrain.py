@@ -1,0 +1,61 @@
+"""Build the default frozen backbones: render labelled frames in pretraining houses, pretrain, save.
+
+`python scripts/pretrain_backbones.py` runs `build_default_backbones`; its output in `assets/backbones/`
+(weights + manifest with sha256, config and the house seeds of the data) is what `default_backbones()`
+loads. Rebuilding with the same arguments on the same software gives the same frames (seeded) and, up to
+floating-point non-determinism of CPU kernels, the same weights.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from cnav_sapien.assets import repo_root
+
+from .backbones import FrozenBackbones, SmallBackboneConfig, load_backbones, pretrain_backbones
+
+DEFAULT_BACKBONES_DIR = repo_root() / "assets" / "backbones"
+
+
+class FrameDataset(Dataset):
+    """(rgb, depth, visible, distance) items over the tensors of `render_pretrain_frames`."""
+
+    def __init__(self, frames: dict[str, torch.Tensor]):
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.frames["rgb"])
+
+    def __getitem__(self, i: int):
+        f = self.frames
+        return f["rgb"][i], f["depth"][i].float(), f["visible"][i], f["distance"][i]
+
+
+def build_default_backbones(preset: str = "small", frames: int = 4000, epochs: int = 4, seed: int = 0,
+                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None) -> dict:
+    from cnav_sapien.pretrain_frames import render_pretrain_frames
+
+    t0 = time.perf_counter()
+    if frames_cache is not None and Path(frames_cache).exists():
+        data = torch.load(frames_cache, weights_only=True)
+    else:
+        data = render_pretrain_frames(preset, frames, seed=seed)
+        if frames_cache is not None:
+            Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)
+            torch.save(data, frames_cache)
+    render_s = time.perf_counter() - t0
+    seeds = sorted({int(s) for s in data["house_seed"]})
+    _, summary = pretrain_backbones(FrameDataset(data), config=SmallBackboneConfig(), epochs=epochs, seed=seed,
+                                    data_seeds=seeds, out_dir=out_dir)
+    summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(time.perf_counter() - t0 - render_s, 1),
+                    "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset})
+    return summary
+
+
+def default_backbones(device: str | torch.device = "cpu") -> FrozenBackbones:
+    """The shipped pretrained backbones (hash-checked); see README for how to rebuild them."""
+    return load_backbones(DEFAULT_BACKBONES_DIR, device=device)

@@ -1,0 +1,83 @@
+"""Labelled frames rendered in *pretraining* houses, for pretraining the default visual backbones.
+
+Why: CLIP weights cannot be downloaded here, so the project pretrains small RGB and depth backbones itself,
+on houses whose seeds neither training nor evaluation use (`splits.HOUSE_SEED_RANGES["pretrain"]`).
+Frames come from noisy shortest-path walks (DART-style noise 0.3, so views are varied) toward goals of all
+21 categories; each frame is labelled with the goal-candidate categories visible in it (segmentation, at
+least `min_pixels`) and the distance to the nearest visible one (median depth of its pixels; NaN if none).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .constants import CATEGORY_IDS, NAV, NUM_CATEGORIES
+from .episodes import Episode, generate_episodes, save_episodes
+from .presets import get_preset
+
+
+def pretrain_episodes(preset: str, per_category: int, seed: int = 0) -> list[Episode]:
+    """Episodes toward every category present in the preset's pretraining houses."""
+    p = get_preset(preset)
+    episodes = [e for stage in range(1, 5)
+                for e in generate_episodes("mp3d", stage, "pretrain", p, per_category, seed=seed, library=p.library,
+                                           skip_missing=True)]
+    return sorted(episodes, key=lambda e: (e.house_seed, e.episode_id))
+
+
+def render_pretrain_frames(preset: str, frames: int, *, per_category: int = 3, every: int = 2,
+                           noise: float = 0.3, seed: int = 0, min_pixels: int = 80) -> dict[str, torch.Tensor]:
+    """`frames` labelled frames: {"rgb" uint8 [N,H,W,3], "depth" float16 [N,H,W,1], "visible" bool [N,21],
+    "distance" float32 [N], "house_seed" int64 [N]}."""
+    from .assets import data_root
+
+    p = get_preset(preset)
+    episodes = pretrain_episodes(preset, per_category, seed)
+    path = data_root() / "pretrain" / f"{preset}_episodes.json"
+    save_episodes(path, episodes)
+    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="pretrain", episodes_path=str(path),
+                   expert_observation=True, library=p.library)
+    base = env.unwrapped
+    rng = np.random.default_rng(seed)
+    out = {k: [] for k in ("rgb", "depth", "visible", "distance", "house_seed")}
+    bar = tqdm(total=frames, desc="pretrain frames")
+    index = 0
+    while len(out["rgb"]) < frames:
+        obs, _ = env.reset(options={"episode_index": index % len(episodes)})
+        index += 1
+        for t in range(NAV.max_episode_steps):
+            if t % every == 0:
+                visible = np.zeros(NUM_CATEGORIES, dtype=bool)
+                nearest = math.inf
+                for obj_id, (_, depth) in base.visible_objects(min_pixels).items():
+                    obj = base.house.spec.objects[obj_id]
+                    if obj.is_goal_candidate:
+                        visible[CATEGORY_IDS[obj.category]] = True
+                        nearest = min(nearest, depth)
+                out["rgb"].append(obs["rgb"][0].numpy().copy())
+                out["depth"].append(obs["depth"][0].numpy().astype(np.float16))
+                out["visible"].append(visible)
+                out["distance"].append(nearest if math.isfinite(nearest) else math.nan)
+                out["house_seed"].append(base.episode.house_seed)
+                bar.update(1)
+                if len(out["rgb"]) >= frames:
+                    break
+            action = int(obs["expert_action"][0, 0])
+            if action != 0 and rng.random() < noise:
+                action = int(rng.choice([1, 2, 3, 4, 5]))
+            obs, _, term, trunc, _ = env.step(action)
+            if bool(term) or bool(trunc):
+                break
+    bar.close()
+    env.close()
+    return {
+        "rgb": torch.from_numpy(np.stack(out["rgb"])), "depth": torch.from_numpy(np.stack(out["depth"])),
+        "visible": torch.from_numpy(np.stack(out["visible"])),
+        "distance": torch.tensor(out["distance"], dtype=torch.float32),
+        "house_seed": torch.tensor(out["house_seed"], dtype=torch.int64),
+    }

@@ -1,0 +1,41 @@
+"""Pretrain the default RGB and depth backbones on frames of pretraining houses; write assets/backbones/.
+
+    python scripts/pretrain_backbones.py --preset small --frames 4000 --epochs 4
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    preset: str = "small"
+    """preset whose pretraining houses (seed range 2000000..) provide the frames"""
+    frames: int = 4000
+    """labelled frames to render"""
+    epochs: int = 4
+    """pretraining epochs"""
+    seed: int = 0
+    """seed of the frame sampling and of the training"""
+    out: Path = Path("assets/backbones")
+    """where weights.pt and manifest.json go"""
+    frames_cache: Path | None = Path("data/pretrain/frames.pt")
+    """rendered frames are kept here and reused when present"""
+
+
+def main(args: Args) -> None:
+    from agents.pretrain import build_default_backbones
+
+    summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache)
+    print(json.dumps({k: v for k, v in summary.items() if k != "visible_rate"}, indent=1))
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))
