@@ -26,6 +26,7 @@ from .assets import get_library
 from .constants import NAV
 from .scenes.spec import ObjectSpec, SceneSpec
 
+GEODESIC_VERSION = 2  # bump when distances or goal regions change
 CELL_M = 0.05
 BAND = (0.1, NAV.robot_height_m)  # heights the robot's body occupies
 

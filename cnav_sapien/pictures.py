@@ -145,8 +145,45 @@ def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split:
         if bool(term) or bool(trunc):
             break
     env.close()
-    episodes_file.unlink(missing_ok=True)
     idx = np.linspace(0, len(trajectory_rgb) - 1, frames).round().astype(int)
     strip = frame_strip([trajectory_rgb[i] for i in idx], [trajectory_depth[i] for i in idx],
                         out_dir / f"house_{seed}_frames.png")
-    return {"topdown": top, "frames": strip}
+    rooms = room_view_episodes(house, split, house_range)
+    save_episodes(episodes_file, rooms)
+    env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+                   episodes_path=str(episodes_file), image_size=image_size, library=library)
+    views = [env.reset(options={"episode_index": i})[0] for i in range(len(rooms))]
+    env.close()
+    episodes_file.unlink(missing_ok=True)
+    room_strip = frame_strip([v["rgb"][0].numpy() for v in views], [v["depth"][0].numpy() for v in views],
+                             out_dir / f"house_{seed}_rooms.png")
+    return {"topdown": top, "frames": strip, "rooms": room_strip}
+
+
+def room_view_episodes(house: House, split: str, house_range: str,
+                       room_types: tuple[str, ...] = ("bedroom", "bathroom", "kitchen", "living_room")) -> list[Episode]:
+    """One ad-hoc episode per room type: standing in the room about 2.6 m from its largest goal object,
+    facing it."""
+    grid, spec = house.geo.grid, house.spec
+    cells = np.argwhere(grid.navigable)
+    episodes = []
+    for room_type in room_types:
+        room = next((r for r in spec.rooms if r.room_type == room_type), None)
+        if room is None:
+            continue
+        objects = [o for o in spec.objects if o.room_id == room.room_id and o.is_goal_candidate]
+        if not objects:
+            continue
+        target = max(objects, key=lambda o: o.size[0] * o.size[1])
+        xy = np.stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell, grid.y0 + (cells[:, 0] + 0.5) * grid.cell], 1)
+        inside = (xy[:, 0] > room.x0) & (xy[:, 0] < room.x1) & (xy[:, 1] > room.y0) & (xy[:, 1] < room.y1)
+        if not inside.any():
+            continue
+        cand = xy[inside]
+        far = np.hypot(cand[:, 0] - target.x, cand[:, 1] - target.y)
+        x, y = cand[int(np.argmin(np.abs(far - 2.6)))]
+        yaw = math.atan2(target.y - y, target.x - x)
+        d0 = house.geo.distance(target.category, float(x), float(y))
+        episodes.append(Episode(f"room-{room_type}", spec.seed, float(x), float(y), yaw, target.category,
+                                float(d0 if math.isfinite(d0) else 0.0), split, 1, house_range))
+    return episodes

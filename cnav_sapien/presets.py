@@ -29,7 +29,7 @@ class Preset:
     library: str = "sh3d"  # furniture: Sweet Home 3D models (procedural where missing) or "procedural"
 
 
-TINY_HOUSE = HouseConfig(min_rooms=3, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)
+TINY_HOUSE = HouseConfig(min_rooms=4, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", train_houses=3, eval_houses=2, demos_per_category=4, eval_episodes_per_category=3,

@@ -3,8 +3,8 @@
 How a house is made (all from `numpy.random.default_rng(seed)`):
 1. a rectangle is split recursively (binary space partition) into rooms no narrower than `min_room_m`;
 2. rooms that share a wall are connected by doorways along a random spanning tree plus some extra doors;
-3. room types follow area (largest: living room; smallest: bathroom) so every house has a bedroom,
-   bathroom, living room and kitchen when it has four rooms or more;
+3. room types follow area (largest: living room, then bedroom, kitchen; smallest: bathroom) so every
+   house has a living room, bedroom and bathroom, and a kitchen when it has four rooms or more;
 4. each room type draws furniture from its category priors (beds in bedrooms, toilets in bathrooms ...),
    wall-side objects back onto a wall, nothing overlaps and doorways stay clear;
 5. objects whose goal region is not reachable from the main free space are removed (see `geodesic.py`).
@@ -24,7 +24,8 @@ from ..assets import AssetLibrary, get_library
 from ..splits import house_range_of
 from .spec import Door, Light, ObjectSpec, Room, SceneSpec, Wall
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # bump when houses from the same seed change (episode files record it)
+RNG_STREAM = 1
 
 # (category, probability, max count) per room type
 ROOM_PRIORS: dict[str, tuple[tuple[str, float, int], ...]] = {
@@ -114,7 +115,7 @@ def _shared_edge(a: Room, b: Room) -> tuple[bool, float, float, float] | None:
 def _assign_types(rng: np.random.Generator, rooms: list[list[float]]) -> list[str]:
     order = sorted(range(len(rooms)), key=lambda i: -(rooms[i][2] - rooms[i][0]) * (rooms[i][3] - rooms[i][1]))
     types = [""] * len(rooms)
-    base = ["living_room", "kitchen", "bedroom"]
+    base = ["living_room", "bedroom", "kitchen"]
     extras = list(EXTRA_ROOM_TYPES)
     rng.shuffle(extras)
     for rank, i in enumerate(order[:-1]):
@@ -247,7 +248,7 @@ def generate_house(seed: int, config: HouseConfig | None = None, library: str = 
     cfg = config or HouseConfig()
     lib = get_library(library)
     instance_split = "eval" if house_range_of(seed) == "eval" else "train"
-    rng = np.random.default_rng([GENERATOR_VERSION, seed])
+    rng = np.random.default_rng([RNG_STREAM, seed])
     width = round(float(rng.uniform(*cfg.width_m)), 2)
     depth = round(float(rng.uniform(*cfg.depth_m)), 2)
     n_rooms = int(rng.integers(cfg.min_rooms, cfg.max_rooms + 1))
