@@ -4,8 +4,9 @@ Why frozen and cached: the paper keeps CLIP-ResNet50 (RGB) and a PointNav ResNet
 outputs are features of the data, not of the policy; datasets store `rgb_feat` / `depth_feat` and training
 never runs a backbone. Two RGB backends:
 
-- `load_open_clip_rn50(path)`: the real open_clip RN50 image tower from a local open_clip checkpoint
-  (``.pt``/``.bin`` state dict or ``.safetensors``, e.g. ``open_clip_model.safetensors`` of
+- `load_open_clip_rn50(path)`: the real CLIP RN50 image tower (the architecture vendored in
+  `agents.clip_rn50`, no open_clip or torchvision needed) with the weights of a local open_clip or OpenAI CLIP
+  checkpoint (``.pt``/``.bin`` state dict or ``.safetensors``, e.g. ``open_clip_model.safetensors`` of
   ``timm/resnet50_clip.openai``); 1024-d. Weights cannot be downloaded here, so a path is required.
 - the default small CNNs (`small_backbones`): RGB -> 512-d, depth -> 128-d, pretrained by
   `pretrain_backbones` on frames of pretraining houses (visible categories, distance, and a cross-modal
@@ -38,6 +39,14 @@ from tqdm import tqdm
 
 from cnav_sapien.constants import NAV, NUM_CATEGORIES
 
+from .clip_rn50 import (
+    CLIP_RESNETS,
+    OPENAI_DATASET_MEAN,
+    OPENAI_DATASET_STD,
+    ClipCheckpointError,
+    clip_preprocess,
+    load_clip_resnet,
+)
 from .files import atomic_torch_save, atomic_write_bytes, sha256_file
 
 BACKBONE_FORMAT = "cnav-backbones/1"
@@ -114,7 +123,7 @@ class SmallDepthNet(nn.Module):
 
 
 class OpenClipRGB(nn.Module):
-    """The image tower of an open_clip model: uint8 RGB [N, H, W, 3] -> [N, embed_dim], CLIP preprocessing."""
+    """A CLIP image tower: uint8 RGB [N, H, W, 3] -> [N, out_dim], with CLIP's preprocessing (`clip_preprocess`)."""
 
     def __init__(self, visual: nn.Module, *, image_size: int, mean: Sequence[float], std: Sequence[float],
                  out_dim: int):
@@ -126,42 +135,27 @@ class OpenClipRGB(nn.Module):
         self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
-        x = rgb.permute(0, 3, 1, 2).float().div(255.0)
-        x = _resize(x, self.image_size, "bicubic").clamp(0.0, 1.0)
-        x = (x - self.mean) / self.std
+        x = clip_preprocess(rgb, image_size=self.image_size, mean=self.mean, std=self.std)
         return self.visual(x.to(next(self.visual.parameters()).dtype)).float()
 
 
 def load_open_clip_rn50(path: str | Path, *, model_name: str = "RN50") -> OpenClipRGB:
-    """The image tower of open_clip `model_name` with weights from the local checkpoint `path`.
+    """The CLIP image tower `model_name` with the ``visual.*`` weights of the local checkpoint `path`, eval mode.
 
-    `model_name` may be any open_clip config (a custom one registered with `open_clip.add_model_config`);
-    the checkpoint must hold a full CLIP state dict of that config (strict loading).
+    `path` is an open_clip or OpenAI CLIP state dict (``.pt``/``.bin``, possibly under ``"state_dict"``) or a
+    ``.safetensors`` file; the architecture is the vendored `agents.clip_rn50.ModifiedResNet`, and every
+    tensor must match its shape (`agents.clip_rn50.load_clip_resnet`). `model_name` is a key of
+    `agents.clip_rn50.CLIP_RESNETS`, which holds only "RN50" (the paper's backbone).
     """
-    import open_clip
-
-    path = Path(path)
-    if not path.is_file():
-        raise BackboneError(f"open_clip checkpoint {path} not found (CLIP weights cannot be downloaded here)")
-    model = open_clip.create_model(model_name, pretrained=None)
+    config = CLIP_RESNETS.get(model_name)
+    if config is None:
+        raise BackboneError(f"unknown CLIP model {model_name!r} (expected one of: {', '.join(CLIP_RESNETS)})")
     try:
-        incompatible = open_clip.load_checkpoint(model, str(path), strict=False)
-    except RuntimeError as e:  # shape mismatches: the first line is a header, the second names the tensor
-        lines = [line.strip() for line in str(e).splitlines() if line.strip()] or [type(e).__name__]
-        raise BackboneError(f"open_clip checkpoint {path} does not fit {model_name}: {lines[min(1, len(lines) - 1)]}"
-                            ) from None
-    except Exception as e:  # noqa: BLE001 - anything else means the file is not a loadable state dict
-        raise BackboneError(f"open_clip checkpoint {path} is unreadable ({type(e).__name__})") from None
-    missing, unexpected = incompatible.missing_keys, incompatible.unexpected_keys
-    if missing or unexpected:
-        example = (missing or unexpected)[0]
-        raise BackboneError(f"open_clip checkpoint {path} does not fit {model_name}: {len(missing)} missing and "
-                            f"{len(unexpected)} unexpected keys (e.g. {example!r})")
-    cfg = open_clip.get_model_preprocess_cfg(model)
-    size = cfg["size"]
-    visual = model.visual.eval()
-    return OpenClipRGB(visual, image_size=size[0] if isinstance(size, (tuple, list)) else size,
-                       mean=cfg["mean"], std=cfg["std"], out_dim=model.visual.output_dim)
+        visual = load_clip_resnet(path, config)
+    except ClipCheckpointError as e:
+        raise BackboneError(str(e)) from None
+    return OpenClipRGB(visual, image_size=config.image_size, mean=OPENAI_DATASET_MEAN, std=OPENAI_DATASET_STD,
+                       out_dim=config.embed_dim)
 
 
 class FrozenBackbones(nn.Module):
@@ -216,7 +210,7 @@ def small_backbones(config: SmallBackboneConfig = SmallBackboneConfig()) -> Froz
 
 
 def open_clip_backbones(clip_path: str | Path, depth: SmallDepthNet, *, model_name: str = "RN50") -> FrozenBackbones:
-    """open_clip RN50 for RGB (from `clip_path`) with the project's small depth CNN."""
+    """CLIP RN50 for RGB (weights from the open_clip / OpenAI CLIP checkpoint `clip_path`) with the small depth CNN."""
     return FrozenBackbones(load_open_clip_rn50(clip_path, model_name=model_name), depth, kind="open_clip",
                            config={"clip_path": str(clip_path), "model_name": model_name})
 

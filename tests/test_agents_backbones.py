@@ -1,8 +1,9 @@
-"""Frozen backbones: the small CNNs, their pretraining and manifest-checked weights, open_clip RN50 loading."""
+"""Frozen backbones: the small CNNs, their pretraining and manifest-checked weights, CLIP RN50 loading."""
 
 from __future__ import annotations
 
 import json
+import zipfile
 
 import pytest
 import torch
@@ -17,6 +18,14 @@ from agents.backbones import (
     pretrain_backbones,
     save_backbones,
     small_backbones,
+)
+from agents.clip_rn50 import (
+    OPENAI_DATASET_MEAN,
+    OPENAI_DATASET_STD,
+    ClipResNetConfig,
+    clip_preprocess,
+    clip_resnet,
+    load_clip_resnet,
 )
 from cnav_sapien.constants import NUM_CATEGORIES
 
@@ -97,37 +106,104 @@ def test_missing_manifest(tmp_path):
         load_backbones(tmp_path)
 
 
-def test_open_clip_rn50_from_a_local_checkpoint(tmp_path):
-    """A randomly initialised RN50 saved as a state dict loads through the same code as real weights."""
-    import open_clip
+TINY_CLIP = ClipResNetConfig(name="tiny", layers=(1, 1, 1, 1), width=8, embed_dim=16, image_size=64)
 
-    torch.manual_seed(0)
-    reference = open_clip.create_model("RN50", pretrained=None).eval()
-    path = tmp_path / "rn50.pt"
-    torch.save(reference.state_dict(), path)
-    depth = small_backbones().depth
-    bb = open_clip_backbones(path, depth)
-    assert bb.rgb_dim == 1024 and bb.depth_dim == 128
-    rgb = torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8)
-    rgb_feat, depth_feat = bb.encode_frames(rgb, torch.rand(2, 128, 128, 1))
-    assert rgb_feat.shape == (2, 1024) and depth_feat.shape == (2, 128)
-    x = torch.nn.functional.interpolate(rgb.permute(0, 3, 1, 2).float() / 255, size=(224, 224), mode="bicubic",
-                                        antialias=True).clamp(0, 1)
-    mean = torch.tensor(open_clip.OPENAI_DATASET_MEAN).view(1, 3, 1, 1)
-    std = torch.tensor(open_clip.OPENAI_DATASET_STD).view(1, 3, 1, 1)
+
+def _random_clip_tower(config: ClipResNetConfig, seed: int = 0) -> torch.nn.Module:
+    """A CLIP tower whose every tensor matters (open_clip's init zeroes bn3 and leaves BN statistics trivial)."""
+    torch.manual_seed(seed)
+    tower = clip_resnet(config).eval()
     with torch.no_grad():
-        expected = reference.encode_image((x - mean) / std)
-    torch.testing.assert_close(rgb_feat, expected, rtol=1e-4, atol=1e-4)
+        for name, t in tower.state_dict().items():
+            if name.startswith("layer") and name.endswith("bn3.weight"):
+                t.uniform_(0.2, 0.5)
+            elif name.endswith("running_mean") or (".bn" in name or name.startswith("bn")) and name.endswith("bias"):
+                t.normal_(0, 0.1)
+            elif name.endswith("running_var"):
+                t.uniform_(0.5, 1.5)
+    return tower
+
+
+def _clip_state_dict(tower: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """open_clip's key layout: the image tower under ``visual.``, beside text-tower entries the loader ignores."""
+    return {**{f"visual.{k}": v for k, v in tower.state_dict().items()}, "logit_scale": torch.tensor(4.6),
+            "token_embedding.weight": torch.zeros(8, 4)}
+
+
+def test_open_clip_rn50_from_a_local_checkpoint(tmp_path):
+    """A randomly initialised RN50 saved with open_clip's keys loads through the same code as real weights."""
+    reference = _random_clip_tower(ClipResNetConfig())
+    path = tmp_path / "rn50.pt"
+    torch.save(_clip_state_dict(reference), path)
+    bb = open_clip_backbones(path, small_backbones().depth)
+    assert bb.rgb_dim == 1024 and bb.depth_dim == 128 and bb.kind == "open_clip"
+    rgb = torch.randint(0, 256, (2, 96, 128, 3), dtype=torch.uint8)
+    rgb_feat, depth_feat = bb.encode_frames(rgb, torch.rand(2, 96, 128, 1))
+    assert rgb_feat.shape == (2, 1024) and depth_feat.shape == (2, 128)
+    x = torch.nn.functional.interpolate(rgb.permute(0, 3, 1, 2).float() / 255, size=(224, 298), mode="bicubic",
+                                        antialias=True).clamp(0, 1)[..., 37:261]  # shorter side 224, centre crop
+    mean = torch.tensor(OPENAI_DATASET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(OPENAI_DATASET_STD).view(1, 3, 1, 1)
+    with torch.no_grad():
+        expected = reference((x - mean) / std)
+    torch.testing.assert_close(rgb_feat, expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("layout", ["pt", "nested_bin", "safetensors"])
+def test_clip_checkpoint_layouts(tmp_path, layout):
+    """Plain state dict, ``{"state_dict": ...}`` with DDP's ``module.`` prefix, safetensors: the same tower."""
+    reference = _random_clip_tower(TINY_CLIP)
+    state = _clip_state_dict(reference)
+    if layout == "pt":
+        path = tmp_path / "clip.pt"
+        torch.save(state, path)
+    elif layout == "nested_bin":
+        path = tmp_path / "clip.bin"
+        torch.save({"epoch": 3, "state_dict": {f"module.{k}": v for k, v in state.items()}}, path)
+    else:
+        from safetensors.torch import save_file
+
+        path = tmp_path / "open_clip_model.safetensors"
+        save_file({k: v.contiguous() for k, v in state.items() if not k.endswith("num_batches_tracked")}, str(path))
+    tower = load_clip_resnet(path, TINY_CLIP)
+    assert not tower.training
+    x = clip_preprocess(torch.randint(0, 256, (3, 80, 48, 3), dtype=torch.uint8), image_size=TINY_CLIP.image_size)
+    assert x.shape == (3, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(tower(x), reference(x), rtol=0, atol=0)
 
 
 def test_open_clip_errors(tmp_path):
     with pytest.raises(BackboneError, match="not found"):
         load_open_clip_rn50(tmp_path / "nothing.pt")
+    with pytest.raises(BackboneError, match="unknown CLIP model 'ViT-B-32' \\(expected one of: RN50\\)"):
+        load_open_clip_rn50(tmp_path / "nothing.pt", model_name="ViT-B-32")
+    smaller = tmp_path / "rn50_half_width.pt"
+    torch.save(_clip_state_dict(clip_resnet(ClipResNetConfig(width=32))), smaller)  # same keys, other shapes
+    with pytest.raises(BackboneError, match="does not fit RN50: visual.conv1.weight has shape") as e:
+        load_open_clip_rn50(smaller)
+    assert "\n" not in str(e.value)
     wrong = tmp_path / "wrong.pt"
-    torch.save({"visual.conv1.weight": torch.zeros(1)}, wrong)
-    with pytest.raises(BackboneError, match="does not fit RN50") as e:
+    torch.save({"visual.conv1.weight": torch.zeros(16, 3, 3, 3)}, wrong)
+    with pytest.raises(BackboneError, match="does not fit RN50: [0-9]+ missing and 0 unexpected keys") as e:
         load_open_clip_rn50(wrong)
     assert "\n" not in str(e.value)
+    text_only = tmp_path / "text.pt"
+    torch.save({"token_embedding.weight": torch.zeros(8, 4)}, text_only)
+    with pytest.raises(BackboneError, match="no 'visual.\\*' tensors"):
+        load_open_clip_rn50(text_only)
+    torchscript = tmp_path / "RN50.pt"
+    with zipfile.ZipFile(torchscript, "w") as zf:  # the layout of OpenAI's TorchScript RN50.pt
+        zf.writestr("RN50/constants.pkl", b"")
+        zf.writestr("RN50/data.pkl", b"")
+    with pytest.raises(BackboneError, match="is a TorchScript archive .*torch.jit.load") as e:
+        load_open_clip_rn50(torchscript)
+    assert "\n" not in str(e.value)
+    for name, data in [("garbage.pt", b"not a checkpoint"), ("garbage.safetensors", b"not safetensors")]:
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(BackboneError, match="is unreadable") as e:
+            load_open_clip_rn50(tmp_path / name)
+        assert "\n" not in str(e.value)
 
 
 def test_save_refuses_open_clip_kind(tmp_path):

@@ -1,0 +1,310 @@
+"""The stage runner: one continual ObjectNav experiment, stage by stage, resumable.
+
+For each stage of the order: demonstrations are collected if missing (torchrl, train houses), encoded once
+by the frozen backbones (feature cache), the policy is trained by behaviour cloning with the strategy's
+extra loss and batches, the strategy's `after_stage` runs (merge, fold LoRA, fill buffers), and the policy
+is evaluated in unseen houses on every category seen so far. Each finished stage leaves
+`stage_<k>/{policy.pt, strategy/, result.json}` and a `done.json` written last, so an interrupted run
+resumes at the first stage without `done.json` and loses at most the stage in progress. A run folder holds
+`config.json`; resuming it with another configuration is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from agents.bc import load_policy, save_policy, train_bc
+from agents.policy import PolicyConfig
+from agents.registry import check_arch, make_policy
+from cnav_sapien.assets import atomic_write_bytes, data_root
+from cnav_sapien.constants import PAPER, constants_as_dict
+from cnav_sapien.presets import get_preset
+from cnav_sapien.splits import check_split, check_stage_order, stage_categories
+
+from .stage_data import FeatureStageData
+from .strategies import load_strategy, make_strategy, parse_ablations
+
+
+class RunError(ValueError):
+    """A bad run configuration or a run folder that belongs to another configuration."""
+
+
+@dataclass
+class RunConfig:
+    """One continual experiment. Everything that changes results is here and in `config.json`."""
+
+    arch: str = "llm"
+    method: str = "cnav"
+    ablations: tuple[str, ...] = ()
+    split: str = "hm3d"
+    preset: str = "tiny"
+    stage_order: tuple[int, ...] = (1, 2, 3, 4)
+    seed: int = 0
+    out: str = "runs"
+    run_name: str | None = None
+    epochs: int | None = None  # None: the preset's
+    max_train_steps: int | None = None  # None: the preset's cap (if any)
+    batch_size: int = PAPER.batch_size
+    lr: float | None = None
+    collect_workers: int = 1
+    eval_workers: int = 1
+    eval_episodes_per_category: int | None = None  # None: all of the preset's
+    library: str | None = None
+    backbones: str | None = None  # a backbone weights folder; None: the shipped default
+    policy_overrides: dict = field(default_factory=dict)
+
+    def name(self) -> str:
+        if self.run_name:
+            return self.run_name
+        abl = "+".join(self.ablations)
+        method = f"{self.method}-{abl}" if abl else self.method
+        order = "" if tuple(self.stage_order) == (1, 2, 3, 4) else "__order" + "".join(map(str, self.stage_order))
+        return f"{self.arch}__{method}__{self.split}__{self.preset}__{self.seed}{order}"
+
+    def identity(self) -> dict:
+        """The fields a resumed run must share with the run folder."""
+        d = asdict(self)
+        for k in ("out", "run_name", "collect_workers", "eval_workers"):
+            d.pop(k)
+        d["ablations"] = list(d["ablations"])
+        d["stage_order"] = list(d["stage_order"])
+        return d
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    check_arch(cfg.arch)
+    check_split(cfg.split)
+    get_preset(cfg.preset)
+    cfg.stage_order = check_stage_order(cfg.stage_order)
+    cfg.ablations = parse_ablations(cfg.ablations)
+    if cfg.ablations and cfg.method != "cnav":
+        raise RunError(f"ablations {list(cfg.ablations)} only apply to method 'cnav' (got {cfg.method!r})")
+    if cfg.batch_size < 1:
+        raise RunError(f"batch_size must be >= 1 (got {cfg.batch_size})")
+    make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch)  # validates method / arch pairing
+    return cfg
+
+
+def _write_json(path: Path, data: dict) -> None:
+    atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
+
+
+def prepare_run_dir(cfg: RunConfig) -> Path:
+    run_dir = Path(cfg.out) / cfg.name()
+    config_path = run_dir / "config.json"
+    if config_path.exists():
+        stored = json.loads(config_path.read_text())
+        if stored.get("identity") != cfg.identity():
+            diff = sorted(k for k in cfg.identity() if stored.get("identity", {}).get(k) != cfg.identity()[k])
+            raise RunError(f"run folder {run_dir} belongs to another configuration (differs in: {', '.join(diff)}); "
+                           "use another --out or --run-name")
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict()})
+    return run_dir
+
+
+def load_backbones_for(cfg: RunConfig):
+    from agents.backbones import load_backbones
+    from agents.pretrain import DEFAULT_BACKBONES_DIR
+
+    path = Path(cfg.backbones) if cfg.backbones else DEFAULT_BACKBONES_DIR
+    return load_backbones(path)
+
+
+def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
+    """Demonstrations of `stage` (collected if missing) encoded by `backbones` (cached)."""
+    from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
+    from cnav_sapien.demos import collect_stage, load_stage
+
+    try:
+        demos = load_stage(cfg.split, cfg.preset, stage)
+    except FileNotFoundError:
+        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed)
+        demos = load_stage(cfg.split, cfg.preset, stage)
+    cache_dir = data_root() / "features" / cfg.split / cfg.preset / backbone_id(backbones) / f"stage_{stage}"
+    source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
+    cache = None
+    if (cache_dir / "index.json").exists():
+        cache = FeatureCache(cache_dir)
+        if cache.meta.get("source") != source:
+            cache = None
+    if cache is None:
+        build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
+                            total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
+        cache = FeatureCache(cache_dir)
+    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage)
+
+
+def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_size: int, per_category: int) -> int:
+    """Bytes that raw-trajectory replay of `per_category` trajectories per seen category would store
+    (RGB uint8 + depth float32 per frame, plus the small per-step keys), from the demos' mean lengths."""
+    frame = image_size * image_size * 3 + image_size * image_size * 4 + 64
+    total = 0
+    for data in stages_data:
+        lengths: dict[int, list[int]] = {}
+        for t in data.cache.trajectories:
+            lengths.setdefault(t["category"], []).append(t["length"])
+        for ls in lengths.values():
+            mean = sum(ls) / len(ls)
+            total += int(min(per_category, len(ls)) * mean * frame)
+    return total
+
+
+def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
+    """Runs (or resumes) the experiment; returns the results dict (also in `<run>/results.json`)."""
+    from continual.evaluate import evaluate_policy
+    from continual.report import write_report
+    from continual.results import RunResults, StageResult, save_results
+
+    cfg = validate(cfg)
+    preset = get_preset(cfg.preset)
+    run_dir = prepare_run_dir(cfg)
+    torch.manual_seed(cfg.seed)
+    backbones = load_backbones_for(cfg)
+    config = PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides)
+    policy = make_policy(cfg.arch, config)
+    strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
+                             **_strategy_options(cfg, preset))
+    stage_results: list[dict] = []
+    stages_data: list[FeatureStageData] = []
+    seen: list[str] = []
+    for k, stage in enumerate(cfg.stage_order):
+        new = list(stage_categories(cfg.split, stage))
+        seen += new
+        data = stage_features(cfg, stage, backbones)
+        data.previous = list(stages_data)
+        stages_data.append(data)
+        stage_dir = run_dir / f"stage_{k + 1}"
+        if (stage_dir / "done.json").exists():
+            policy = load_policy(stage_dir / "policy.pt", cfg.arch)
+            strategy = load_strategy(stage_dir / "strategy")
+            stage_results.append(json.loads((stage_dir / "result.json").read_text()))
+            print(f"stage {k + 1} ({stage}: {', '.join(new)}) already done; resuming after it")
+            continue
+        shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
+        t0 = time.perf_counter()
+        strategy.before_stage(k, policy, data)
+        epoch_batches = len(strategy.training_batches(data, cfg.batch_size))
+        steps = (cfg.epochs or preset.epochs) * epoch_batches
+        cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
+        if cap is not None:
+            steps = min(steps, cap)
+        lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
+        log = train_bc(policy, lambda: strategy.training_batches(data, cfg.batch_size), steps=max(1, steps),
+                       lr=lr, extra_loss=strategy.extra_loss, progress=progress)
+        strategy.after_stage(k, policy, data)
+        train_seconds = time.perf_counter() - t0
+        policy.eval()
+        evaluation = evaluate_policy(policy, backbones, split=cfg.split, preset=cfg.preset, categories=seen,
+                                     workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
+                                     episodes_limit=cfg.eval_episodes_per_category, progress=progress)
+        per_category = {c: {"sr": v["sr"], "spl": v["spl"], "episodes": v["episodes"]}
+                        for c, v in evaluation.per_category().items()}
+        result = StageResult.from_eval(stage, seen, new, per_category, train_seconds).to_json()
+        result["train_steps"] = log["steps"]
+        result["train_loss"] = log["final"].get("loss")
+        stage_dir.mkdir(parents=True, exist_ok=True)
+        save_policy(stage_dir / "policy.pt", policy)
+        strategy.save(stage_dir / "strategy")
+        _write_json(stage_dir / "result.json", result)
+        _write_json(stage_dir / "evaluation.json", evaluation.to_json())
+        _write_json(stage_dir / "done.json", {"stage": stage, "index": k + 1})
+        stage_results.append(result)
+        print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
+    memory = strategy.memory_report()
+    memory["raw_replay_bytes"] = raw_replay_bytes(cfg, stages_data, preset.image_size, _per_category(cfg, preset))
+    results = RunResults(
+        arch=cfg.arch, method=cfg.method, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
+        stages=[StageResult.from_json(r) for r in stage_results], memory=memory, ablations=list(cfg.ablations),
+        stage_order=list(cfg.stage_order), hyperparameters={**cfg.identity(), "constants": constants_as_dict()},
+    ).finalize()
+    save_results(run_dir / "results.json", results)
+    write_report(run_dir)
+    return results.to_json()
+
+
+def _per_category(cfg: RunConfig, preset) -> int:
+    return preset.replay_per_category
+
+
+def _strategy_options(cfg: RunConfig, preset) -> dict:
+    from continual.strategies import kd_distance_for_split, option_names
+
+    names = set(option_names(cfg.method))
+    opts = {}
+    if "per_category" in names:
+        opts["per_category"] = _per_category(cfg, preset)
+    if "kd_distance" in names:
+        opts["kd_distance"] = kd_distance_for_split(cfg.split)
+    return opts
+
+
+
+@dataclass
+class SingleStageConfig:
+    """Train one architecture on one stage and evaluate it (no continual learning)."""
+
+    arch: str = "transformer"
+    split: str = "hm3d"
+    stage: int = 1
+    preset: str = "tiny"
+    seed: int = 0
+    out: str = "runs"
+    epochs: int | None = None
+    max_train_steps: int | None = None
+    batch_size: int = PAPER.batch_size
+    lr: float | None = None
+    collect_workers: int = 1
+    eval_workers: int = 1
+    eval_episodes_per_category: int | None = None
+    library: str | None = None
+    backbones: str | None = None
+    baselines: bool = True
+    policy_overrides: dict = field(default_factory=dict)
+
+
+def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
+    """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
+    from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
+    from continual.evaluate import evaluate_policy
+
+    check_arch(cfg.arch)
+    check_split(cfg.split)
+    preset = get_preset(cfg.preset)
+    categories = list(stage_categories(cfg.split, cfg.stage))
+    run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
+                        collect_workers=cfg.collect_workers, library=cfg.library, backbones=cfg.backbones)
+    torch.manual_seed(cfg.seed)
+    backbones = load_backbones_for(run_cfg)
+    data = stage_features(run_cfg, cfg.stage, backbones)
+    policy = make_policy(cfg.arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim,
+                                                **cfg.policy_overrides))
+    steps = (cfg.epochs or preset.epochs) * len(data.batches(cfg.batch_size))
+    cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
+    steps = max(1, min(steps, cap) if cap is not None else steps)
+    lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
+    log = train_bc(policy, lambda: data.batches(cfg.batch_size), steps=steps, lr=lr, progress=progress)
+    policy.eval()
+    out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_policy(out_dir / "policy.pt", policy)
+    kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
+                  seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
+                  progress=progress)
+    rows = {cfg.arch: evaluate_policy(policy, backbones, **kwargs)}
+    if cfg.baselines:
+        rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
+        rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed), backbones, **kwargs)
+    summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
+               "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
+               "train_frames": data.frames(), "trajectories": len(data),
+               "results": {name: r.to_json() for name, r in rows.items()}}
+    _write_json(out_dir / "summary.json", summary)
+    return summary

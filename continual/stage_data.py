@@ -1,0 +1,57 @@
+"""`StageData` over a stage's cached features: what the strategies and `train_bc` read.
+
+Implements the protocol of `continual.strategies.base.StageData` (and `CumulativeStageData` through
+`previous`) on a `agents.feature_cache.FeatureCache`: whole trajectories, right-padded into `[B, T]`
+batches with `mask`, reshuffled every epoch from a seeded generator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from agents.feature_cache import FeatureCache
+
+from .strategies.base import StageData, TrajectoryBatches
+
+DROP_KEYS = ("step",)
+
+
+class FeatureStageData:
+    """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch)."""
+
+    def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
+                 seed: int = 0, max_len: int | None = None):
+        if with_bev and not cache.meta.get("with_bev"):
+            raise ValueError(f"feature cache {cache.directory} was built without BEV maps")
+        self.cache = cache
+        self.with_bev = with_bev
+        self.previous = list(previous)
+        self.max_len = max_len
+        self.generator = torch.Generator().manual_seed(seed)
+        self._trajectories = [self._load(i) for i in range(len(cache))]
+
+    def _load(self, i: int) -> TensorDict:
+        td = self.cache.trajectory(i)
+        out = {}
+        for key in td.keys():
+            if key in DROP_KEYS or (key == "bev_map" and not self.with_bev):
+                continue
+            value = td.get(key).as_subclass(torch.Tensor).clone()
+            out[key] = value.float() if value.dtype == torch.float16 else value
+        n = td.shape[0] if self.max_len is None else min(td.shape[0], self.max_len)
+        return TensorDict(out, batch_size=[td.shape[0]])[:n]
+
+    def __len__(self) -> int:
+        return len(self._trajectories)
+
+    def frames(self) -> int:
+        return sum(int(t.shape[0]) for t in self._trajectories)
+
+    def iter_trajectories(self) -> Iterator[TensorDictBase]:
+        return iter(self._trajectories)
+
+    def batches(self, batch_size: int) -> TrajectoryBatches:
+        return TrajectoryBatches(self._trajectories, batch_size, generator=self.generator)

@@ -1,0 +1,35 @@
+"""Plain-text tables that the scripts print (the Markdown report is `continual/report.py`)."""
+
+from __future__ import annotations
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:5.1f}"
+
+
+def format_results_table(results: dict) -> str:
+    """Per-stage SR/SPL (overall, new, old), then Avg / Last / forgetting of one run's results dict."""
+    lines = [f"{results['arch']} / {results['method']} / {results['split']} / {results['preset']} "
+             f"(seed {results['seed']})",
+             f"{'stage':>5}  {'categories':<34} {'SR':>5} {'SPL':>5} {'SRnew':>5} {'SRold':>5}"]
+    for s in results["stages"]:
+        lines.append(f"{s['stage']:>5}  {', '.join(s['new_categories'])[:34]:<34} {_f(s['sr'])} {_f(s['spl'])} "
+                     f"{_f(s.get('sr_new'))} {_f(s.get('sr_old'))}")
+    lines.append(f"  Avg  SR {_f(results['avg']['sr'])}  SPL {_f(results['avg']['spl'])}    "
+                 f"Last  SR {_f(results['last']['sr'])}  SPL {_f(results['last']['spl'])}    "
+                 f"forgetting {_f(results.get('forgetting'))}")
+    return "\n".join(lines)
+
+
+def format_single_stage_table(summary: dict) -> str:
+    """One row per policy (the trained arch and the baselines): SR / SPL / SoftSPL overall and per category."""
+    rows = summary["results"]
+    cats = sorted({c for r in rows.values() for c in r["per_category"]})
+    head = f"{'policy':<12} {'SR':>5} {'SPL':>5} {'SoftSPL':>7}  " + " ".join(f"{c[:10]:>10}" for c in cats)
+    lines = [f"{summary['split']} stage {summary['stage']} ({summary['preset']}): {summary['trajectories']} "
+             f"demos, {summary['train_frames']} frames, {summary['train_steps']} steps in "
+             f"{summary['train_seconds']} s; SR per category on the right", head]
+    for name, r in rows.items():
+        per = " ".join(f"{_f(r['per_category'][c]['sr']):>10}" for c in cats)
+        lines.append(f"{name:<12} {_f(r['sr'])} {_f(r['spl'])} {_f(r.get('soft_spl')):>7}  {per}")
+    return "\n".join(lines)

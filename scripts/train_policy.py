@@ -1,0 +1,61 @@
+"""Train one architecture on one stage by behaviour cloning and evaluate it in unseen houses.
+
+    python scripts/train_policy.py --arch transformer --split hm3d --stage 1 --preset small
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    arch: str = "transformer"
+    """decoder: rnn, transformer, bev, llm"""
+    split: str = "hm3d"
+    """category split: hm3d or mp3d"""
+    stage: int = 1
+    """stage whose categories are trained and evaluated (1-4)"""
+    preset: str = "tiny"
+    """tiny, small, paper"""
+    seed: int = 0
+    """seed of training and evaluation"""
+    out: str = "runs"
+    """where the policy and summary.json go"""
+    epochs: int | None = None
+    """BC epochs (default: the preset's)"""
+    max_train_steps: int | None = None
+    """cap on optimiser steps (default: the preset's)"""
+    batch_size: int = 32
+    """trajectories per batch"""
+    collect_workers: int = 1
+    """worker processes collecting demonstrations"""
+    eval_workers: int = 1
+    """worker processes evaluating episodes"""
+    eval_episodes_per_category: int | None = None
+    """evaluate at most this many episodes per category"""
+    baselines: bool = True
+    """also evaluate the random and forward-until-blocked baselines"""
+    backbones: str | None = None
+    """folder of backbone weights (default: the shipped assets/backbones)"""
+
+
+def main(args: Args) -> None:
+    from continual.tables import format_single_stage_table
+    from continual.runner import SingleStageConfig, train_single_stage
+
+    summary = train_single_stage(SingleStageConfig(
+        arch=args.arch, split=args.split, stage=args.stage, preset=args.preset, seed=args.seed, out=args.out,
+        epochs=args.epochs, max_train_steps=args.max_train_steps, batch_size=args.batch_size,
+        collect_workers=args.collect_workers, eval_workers=args.eval_workers,
+        eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
+        backbones=args.backbones))
+    print(format_single_stage_table(summary))
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))
