@@ -51,7 +51,8 @@ def build_default_backbones(preset: str = "small", frames: int = 4000, epochs: i
     seeds = sorted({int(s) for s in data["house_seed"]})
     _, summary = pretrain_backbones(FrameDataset(data), config=SmallBackboneConfig(), epochs=epochs, seed=seed,
                                     data_seeds=seeds, out_dir=out_dir)
-    summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(time.perf_counter() - t0 - render_s, 1),
+    train_s = time.perf_counter() - t0 - render_s
+    summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(train_s, 1),
                     "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset})
     return summary
 

@@ -120,7 +120,8 @@ class ShortestPathExpert:
         if abs(tilt) > 1e-3:  # level the camera first
             return LOOK_DOWN if tilt > 0 else LOOK_UP
         here = (x, y, yaw)
-        on_plan = self._expected is not None and all(abs(a - b) < 1e-6 for a, b in zip(here, self._expected))
+        on_plan = self._expected is not None and all(
+            abs(a - b) < 1e-6 for a, b in zip(here, self._expected, strict=True))
         if not on_plan:
             if self.house.geo.in_goal_region(self.category, x, y):
                 self._plan = self._facing_actions(x, y, yaw)

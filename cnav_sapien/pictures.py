@@ -160,8 +160,11 @@ def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split:
     return {"topdown": top, "frames": strip, "rooms": room_strip}
 
 
+ROOM_VIEW_TYPES = ("bedroom", "bathroom", "kitchen", "living_room")
+
+
 def room_view_episodes(house: House, split: str, house_range: str,
-                       room_types: tuple[str, ...] = ("bedroom", "bathroom", "kitchen", "living_room")) -> list[Episode]:
+                       room_types: tuple[str, ...] = ROOM_VIEW_TYPES) -> list[Episode]:
     """One ad-hoc episode per room type: standing in the room about 2.6 m from its largest goal object,
     facing it."""
     grid, spec = house.geo.grid, house.spec

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .constants import PAPER
+from .constants import NAV, PAPER
 from .scenes.generator import HouseConfig
 
 
@@ -27,14 +27,16 @@ class Preset:
     pretrain_houses: int = 8
     max_train_steps: int | None = None
     library: str = "sh3d"  # furniture: Sweet Home 3D models (procedural where missing) or "procedural"
+    batch_size: int = PAPER.batch_size  # trajectories per BC batch
+    eval_max_steps: int = NAV.max_episode_steps  # actions per evaluation episode at most
 
 
 TINY_HOUSE = HouseConfig(min_rooms=4, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)
 
 PRESETS: dict[str, Preset] = {
-    "tiny": Preset("tiny", train_houses=3, eval_houses=2, demos_per_category=4, eval_episodes_per_category=3,
-                   geodesic_range_m=(1.0, 6.0), epochs=2, replay_per_category=2, house=TINY_HOUSE,
-                   pretrain_houses=2, max_train_steps=60),
+    "tiny": Preset("tiny", train_houses=3, eval_houses=2, demos_per_category=8, eval_episodes_per_category=3,
+                   geodesic_range_m=(1.0, 5.0), epochs=20, replay_per_category=3, house=TINY_HOUSE,
+                   pretrain_houses=2, max_train_steps=40, batch_size=8, eval_max_steps=100),
     "small": Preset("small", train_houses=40, eval_houses=10, demos_per_category=100,
                     eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=10,
                     replay_per_category=20),

@@ -9,7 +9,7 @@ hold objects never seen in training. Models follow the canonical frame of `cnav_
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +121,8 @@ def plant(rng):
     for i in range(4):
         a = i * np.pi / 2 + rng.uniform(0, 0.5)
         r = rng.uniform(0.08, 0.15)
-        parts.append((sphere(rng.uniform(0.15, 0.22), (r * np.cos(a), r * np.sin(a), 0.3 + h * rng.uniform(0.5, 0.8))), green))
+        centre = (r * np.cos(a), r * np.sin(a), 0.3 + h * rng.uniform(0.5, 0.8))
+        parts.append((sphere(rng.uniform(0.15, 0.22), centre), green))
     parts.append((sphere(0.2, (0, 0, 0.3 + h * 0.85)), green))
     return parts
 
@@ -277,7 +278,8 @@ def shelf(rng):
     w, c = rng.uniform(0.8, 1.2), pick(rng, WOOD)
     parts = [(box((0.03, 0.3, 1.8), (x, 0, 0.9)), c) for x in (-w / 2, w / 2)]
     parts += [(box((w, 0.3, 0.03), (0, 0, z)), c) for z in (0.05, 0.5, 0.95, 1.4, 1.78)]
-    parts += [(box((w * 0.25, 0.2, 0.3), (rng.uniform(-w / 3, w / 3), 0, z + 0.17)), pick(rng, FABRIC)) for z in (0.5, 0.95)]
+    parts += [(box((w * 0.25, 0.2, 0.3), (rng.uniform(-w / 3, w / 3), 0, z + 0.17)), pick(rng, FABRIC))
+              for z in (0.5, 0.95)]
     return parts
 
 
@@ -310,7 +312,7 @@ def model_id_for(category: str, variant: int) -> str:
     return f"proc/{category}/{variant}"
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_parts(model_id: str) -> tuple[Part, ...]:
     try:
         _, category, variant_s = model_id.split("/")
@@ -332,6 +334,20 @@ def build_parts(model_id: str) -> tuple[Part, ...]:
     return tuple(out)
 
 
+@cache
+def model_info(model_id: str) -> ModelInfo:
+    """What houses need to know about procedural model `model_id` (cached: models never change)."""
+    parts = build_parts(model_id)
+    category, variant = model_id.split("/")[1], int(model_id.split("/")[2])
+    mesh = trimesh.util.concatenate([p for p, _ in parts])
+    ext = mesh.bounds[1] - mesh.bounds[0]
+    return ModelInfo(
+        model_id=model_id, category=category, size=(float(ext[0]), float(ext[1]), float(mesh.bounds[1][2])),
+        source="procedural", instance_split="eval" if variant in EVAL_VARIANTS else "train",
+        faces=len(mesh.faces), against_wall=category in AGAINST_WALL,
+    )
+
+
 class ProceduralLibrary:
     """Procedural models for all 21 categories plus a few distractors, exported to GLB once per machine."""
 
@@ -348,17 +364,8 @@ class ProceduralLibrary:
         variants = [v for v in range(VARIANTS) if (v in EVAL_VARIANTS) == (instance_split == "eval")]
         return [self.info(model_id_for(category, v)) for v in variants]
 
-    @lru_cache(maxsize=None)
     def info(self, model_id: str) -> ModelInfo:
-        parts = build_parts(model_id)
-        category, variant = model_id.split("/")[1], int(model_id.split("/")[2])
-        mesh = trimesh.util.concatenate([p for p, _ in parts])
-        ext = mesh.bounds[1] - mesh.bounds[0]
-        return ModelInfo(
-            model_id=model_id, category=category, size=(float(ext[0]), float(ext[1]), float(mesh.bounds[1][2])),
-            source="procedural", instance_split="eval" if variant in EVAL_VARIANTS else "train",
-            faces=len(mesh.faces), against_wall=category in AGAINST_WALL,
-        )
+        return model_info(model_id)
 
     def mesh(self, model_id: str) -> trimesh.Trimesh:
         return trimesh.util.concatenate([p for p, _ in build_parts(model_id)])

@@ -14,6 +14,7 @@ Keys of a reset / step tensordict (root = the observation at time t, `"next"` = 
 | `depth`                     | float32 `[H, W, 1]`       | head camera depth, metres, clamped to [0, 10]           |
 | `gps`                       | float32 `[2]`             | (forward, left) metres in the start frame               |
 | `compass`                   | float32 `[1]`             | heading relative to the start heading, radians          |
+| `tilt`                      | float32 `[1]`             | camera tilt, radians (up is positive)                   |
 | `objectgoal`                | int64 `[1]`               | goal category id (`constants.CATEGORIES`)               |
 | `prev_action`               | int64 `[1]`               | previous action id (6 = none yet)                       |
 | `expert_action`             | int64 `[1]`               | shortest-path expert's action (`expert_observation`)    |
@@ -42,6 +43,8 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 ENV_ID = "CNavObjectNav-v1"
 FLOAT_INFO_KEYS = ("spl", "soft_spl", "distance_to_goal")
+# keys the info reader adds next to the observations (all [1])
+INFO_KEYS = ("success", *FLOAT_INFO_KEYS, "episode_index", "scene_id", "step")
 
 
 class ObjectNavInfoReader(BaseInfoDictReader):

@@ -15,6 +15,7 @@ import json
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -50,11 +51,12 @@ class RunConfig:
     run_name: str | None = None
     epochs: int | None = None  # None: the preset's
     max_train_steps: int | None = None  # None: the preset's cap (if any)
-    batch_size: int = PAPER.batch_size
+    batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
+    eval_max_steps: int | None = None  # None: the preset's
     library: str | None = None
     backbones: str | None = None  # a backbone weights folder; None: the shipped default
     policy_overrides: dict = field(default_factory=dict)
@@ -85,7 +87,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
         raise RunError(f"ablations {list(cfg.ablations)} only apply to method 'cnav' (got {cfg.method!r})")
-    if cfg.batch_size < 1:
+    if cfg.batch_size is not None and cfg.batch_size < 1:
         raise RunError(f"batch_size must be >= 1 (got {cfg.batch_size})")
     make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch)  # validates method / arch pairing
     return cfg
@@ -191,22 +193,24 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
         t0 = time.perf_counter()
         strategy.before_stage(k, policy, data)
-        epoch_batches = len(strategy.training_batches(data, cfg.batch_size))
+        batch_size = cfg.batch_size or preset.batch_size
+        epoch_batches = len(strategy.training_batches(data, batch_size))
         steps = (cfg.epochs or preset.epochs) * epoch_batches
         cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
         if cap is not None:
             steps = min(steps, cap)
         lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
-        log = train_bc(policy, lambda: strategy.training_batches(data, cfg.batch_size), steps=max(1, steps),
+        log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=max(1, steps),
                        lr=lr, extra_loss=strategy.extra_loss, progress=progress)
         strategy.after_stage(k, policy, data)
         train_seconds = time.perf_counter() - t0
         policy.eval()
         evaluation = evaluate_policy(policy, backbones, split=cfg.split, preset=cfg.preset, categories=seen,
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
+                                     max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress)
         per_category = {c: {"sr": v["sr"], "spl": v["spl"], "episodes": v["episodes"]}
-                        for c, v in evaluation.per_category().items()}
+                        for c, v in evaluation.per_category.items()}
         result = StageResult.from_eval(stage, seen, new, per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
@@ -259,7 +263,7 @@ class SingleStageConfig:
     out: str = "runs"
     epochs: int | None = None
     max_train_steps: int | None = None
-    batch_size: int = PAPER.batch_size
+    batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
     eval_workers: int = 1
@@ -286,16 +290,18 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     data = stage_features(run_cfg, cfg.stage, backbones)
     policy = make_policy(cfg.arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim,
                                                 **cfg.policy_overrides))
-    steps = (cfg.epochs or preset.epochs) * len(data.batches(cfg.batch_size))
+    batch_size = cfg.batch_size or preset.batch_size
+    steps = (cfg.epochs or preset.epochs) * len(data.batches(batch_size))
     cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
     steps = max(1, min(steps, cap) if cap is not None else steps)
     lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
-    log = train_bc(policy, lambda: data.batches(cfg.batch_size), steps=steps, lr=lr, progress=progress)
+    log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress)
     policy.eval()
     out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
     out_dir.mkdir(parents=True, exist_ok=True)
     save_policy(out_dir / "policy.pt", policy)
     kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
+                  max_steps=preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress)
     rows = {cfg.arch: evaluate_policy(policy, backbones, **kwargs)}

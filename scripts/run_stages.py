@@ -38,8 +38,8 @@ class Args:
     """BC epochs per stage (default: the preset's)"""
     max_train_steps: int | None = None
     """cap on optimiser steps per stage (default: the preset's)"""
-    batch_size: int = 32
-    """trajectories per batch"""
+    batch_size: int | None = None
+    """trajectories per batch (default: the preset's; the paper's 32 for small and paper)"""
     collect_workers: int = 1
     """worker processes collecting demonstrations"""
     eval_workers: int = 1

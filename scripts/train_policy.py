@@ -30,8 +30,8 @@ class Args:
     """BC epochs (default: the preset's)"""
     max_train_steps: int | None = None
     """cap on optimiser steps (default: the preset's)"""
-    batch_size: int = 32
-    """trajectories per batch"""
+    batch_size: int | None = None
+    """trajectories per batch (default: the preset's; the paper's 32 for small and paper)"""
     collect_workers: int = 1
     """worker processes collecting demonstrations"""
     eval_workers: int = 1
@@ -45,8 +45,8 @@ class Args:
 
 
 def main(args: Args) -> None:
-    from continual.tables import format_single_stage_table
     from continual.runner import SingleStageConfig, train_single_stage
+    from continual.tables import format_single_stage_table
 
     summary = train_single_stage(SingleStageConfig(
         arch=args.arch, split=args.split, stage=args.stage, preset=args.preset, seed=args.seed, out=args.out,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-
 from pathlib import Path
 
 _TMP = tempfile.mkdtemp(prefix="cnav-test-")

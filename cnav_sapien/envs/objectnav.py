@@ -16,11 +16,20 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
 from ..constants import (
-    ACTIONS, CATEGORY_IDS, LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, NO_PREV_ACTION, NUM_ACTIONS, STOP, TURN_LEFT,
+    ACTIONS,
+    CATEGORY_IDS,
+    LOOK_DOWN,
+    LOOK_UP,
+    MOVE_FORWARD,
+    NAV,
+    NO_PREV_ACTION,
+    NUM_ACTIONS,
+    STOP,
+    TURN_LEFT,
     TURN_RIGHT,
 )
-from ..expert import ShortestPathExpert
 from ..episodes import Episode, get_episodes, load_episode_file
+from ..expert import ShortestPathExpert
 from ..presets import get_preset
 from ..robot import ROBOT_UID
 from ..scenes.cache import House, load_house
@@ -114,7 +123,8 @@ class CNavObjectNavEnv(BaseEnv):
         kwargs.setdefault("sensor_configs", {})
         kwargs["sensor_configs"] = {"width": self.image_size, "height": self.image_size, **kwargs["sensor_configs"]}
         if obs_mode not in self.SUPPORTED_OBS_MODES:
-            raise EnvConfigError(f"unknown obs_mode {obs_mode!r} (expected one of: {', '.join(self.SUPPORTED_OBS_MODES)})")
+            allowed = ", ".join(self.SUPPORTED_OBS_MODES)
+            raise EnvConfigError(f"unknown obs_mode {obs_mode!r} (expected one of: {allowed})")
         kwargs.setdefault("reconfiguration_freq", 0)
         kwargs.setdefault("sim_backend", "physx_cpu")
         kwargs.setdefault("render_backend", "cpu" if not torch.cuda.is_available() else "gpu")
@@ -131,7 +141,8 @@ class CNavObjectNavEnv(BaseEnv):
     @property
     def _default_human_render_camera_configs(self):
         pose = sapien_utils.look_at([-1.6, 0.0, 2.4], [1.0, 0.0, 0.4])
-        return CameraConfig("third_person", pose, 256, 256, 1.3, 0.05, 30, mount=self.agent.robot.links_map["base_link"])
+        base = self.agent.robot.links_map["base_link"]
+        return CameraConfig("third_person", pose, 256, 256, 1.3, 0.05, 30, mount=base)
 
     @cached_property
     def single_observation_space(self) -> gym.spaces.Dict:
@@ -144,7 +155,8 @@ class CNavObjectNavEnv(BaseEnv):
             "tilt": gym.spaces.Box(-math.pi / 2, math.pi / 2, (1,), np.float32),
             "objectgoal": gym.spaces.Box(0, len(CATEGORY_IDS) - 1, (1,), np.int64),
             "prev_action": gym.spaces.Box(0, NO_PREV_ACTION, (1,), np.int64),
-            **({"expert_action": gym.spaces.Box(0, NUM_ACTIONS - 1, (1,), np.int64)} if self.expert_observation else {}),
+            **({"expert_action": gym.spaces.Box(0, NUM_ACTIONS - 1, (1,), np.int64)}
+               if self.expert_observation else {}),
         })
 
     @cached_property

@@ -103,7 +103,8 @@ def _split_rooms(rng: np.random.Generator, w: float, d: float, n: int, min_side:
 def _shared_edge(a: Room, b: Room) -> tuple[bool, float, float, float] | None:
     """(horizontal, fixed coordinate, start, end) of the wall two rooms share, if long enough for a door."""
     eps = 1e-6
-    for fixed_a, fixed_b, horizontal in ((a.y1, b.y0, True), (a.y0, b.y1, True), (a.x1, b.x0, False), (a.x0, b.x1, False)):
+    sides = ((a.y1, b.y0, True), (a.y0, b.y1, True), (a.x1, b.x0, False), (a.x0, b.x1, False))
+    for fixed_a, fixed_b, horizontal in sides:
         if abs(fixed_a - fixed_b) > eps:
             continue
         lo, hi = (max(a.x0, b.x0), min(a.x1, b.x1)) if horizontal else (max(a.y0, b.y0), min(a.y1, b.y1))

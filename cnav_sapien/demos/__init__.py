@@ -1,0 +1,29 @@
+"""Expert demonstrations: collection with torchrl collectors, the on-disk store, loading, statistics.
+
+- `collect_demos` / `collect_stage` (`collect.py`): per-stage expert trajectories in train houses.
+- `load_stage` (`store.py`): a collected stage as a `TensorDictReplayBuffer` with trajectory iteration
+  and a fixed-length window sampler.
+- `write_stats` (`stats.py`): `stats.json` and the trajectory-length histogram.
+- `bench_collect` (`bench.py`): collection rate with 1 and 2 workers vs the raw render rate.
+
+Key schema, layout on disk and resume semantics: docs/demos.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .collect import ExpertPolicy, collect_demos, collect_stage
+from .stats import write_stats
+from .store import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, DemoStage, open_stage, stage_dir
+
+
+def load_stage(split: str, preset: str, stage: int, root: str | Path | None = None, *, seed: int | None = None,
+               noise: float | None = None, library: str | None = None) -> DemoStage:
+    """The complete stage under `<root>/<split>/<preset>/stage_<stage>` (`root` defaults to data/demos);
+    `seed` / `noise` / `library`, when given, must match the collection's."""
+    return open_stage(stage_dir(split, preset, stage, root), dict(seed=seed, noise=noise, library=library))
+
+
+__all__ = ["ID_KEYS", "NEXT_KEYS", "DemoError", "DemoNotFoundError", "DemoStage", "ExpertPolicy", "collect_demos",
+           "collect_stage", "load_stage", "stage_dir", "write_stats"]

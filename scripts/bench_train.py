@@ -1,0 +1,66 @@
+"""Training frames/s, rollout steps/s and MFU of the four policy archs on cached-feature-shaped batches.
+
+    python scripts/bench_train.py --json
+    python scripts/bench_train.py --archs transformer --threads 2
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    archs: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")
+    """archs to benchmark (default configs: the paper's dims, the small LLM)"""
+    batch_size: int = 32
+    """sequences per training batch"""
+    steps: int = 64
+    """steps per sequence (frames per batch = batch_size x steps)"""
+    warmup: int = 3
+    """untimed training steps first"""
+    timed: int = 10
+    """timed training steps (best and median reported)"""
+    rollout_steps: int = 64
+    """act calls timed per rollout measurement"""
+    threads: int = 1
+    """torch intra-op threads (0: leave torch's default)"""
+    matmul_n: int = 2048
+    """size of the reference fp32 matmul"""
+    seed: int = 0
+    """seed of the weights and the random batches"""
+    json: bool = False
+    """print one JSON object instead of a table"""
+
+
+def main(args: Args) -> None:
+    from agents.flops import bench_train
+    from agents.registry import check_arch
+
+    for arch in args.archs:
+        check_arch(arch)
+    if min(args.batch_size, args.steps, args.timed, args.rollout_steps, args.matmul_n) < 1 or args.warmup < 0:
+        raise ValueError("batch_size, steps, timed, rollout_steps and matmul_n must be >= 1, warmup >= 0")
+    result = bench_train(args.archs, batch_size=args.batch_size, steps=args.steps, warmup=args.warmup,
+                         timed=args.timed, rollout_steps=args.rollout_steps, threads=args.threads or None,
+                         matmul_n=args.matmul_n, seed=args.seed)
+    if args.json:
+        print(json.dumps(result))
+        return
+    print(f"{'arch':<12}{'params':>10}{'train fr/s':>12}{'fwd MFLOP/fr':>14}{'train MFLOP/fr':>16}"
+          f"{'act/s b1':>10}{'steps/s b8':>12}{'mfu':>7}")
+    for arch in args.archs:
+        r = result[arch]
+        print(f"{arch:<12}{r['parameters'] / 1e6:>9.2f}M{r['train_frames_per_s']:>12.0f}"
+              f"{r['forward_flops_per_frame'] / 1e6:>14.2f}{r['train_flops_per_frame'] / 1e6:>16.2f}"
+              f"{r['rollout_steps_per_s']:>10.0f}{r['rollout_steps_per_s_b8']:>12.0f}{r['mfu']:>7.2f}")
+    print(f"matmul {args.matmul_n}^3 fp32: {result['matmul_gflops']:.1f} GFLOP/s on {result['threads']} thread(s)")
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))

@@ -1,0 +1,81 @@
+"""Evaluate a policy checkpoint or a baseline in unseen (eval-range) houses; print per-category SR / SPL.
+
+    python scripts/evaluate_policy.py --checkpoint runs/x/stage_1.pt --split hm3d --preset tiny --stages 1
+    python scripts/evaluate_policy.py --baseline random --split hm3d --preset tiny --stages 1 --json
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    checkpoint: Path | None = None
+    """policy checkpoint written by agents.bc.save_policy (give this or --baseline)"""
+    baseline: str | None = None
+    """a policy without learning: random, forward or expert (the shortest-path oracle)"""
+    arch: str | None = None
+    """refuse a checkpoint of another arch (rnn, transformer, bev, llm)"""
+    backbones: Path | None = None
+    """frozen backbone folder (weights.pt + manifest.json); default: the shipped assets/backbones/"""
+    split: str = "hm3d"
+    """category split: hm3d or mp3d"""
+    preset: str = "tiny"
+    """tiny, small or paper"""
+    stages: tuple[int, ...] = (1,)
+    """stages whose eval episodes are played"""
+    categories: tuple[str, ...] | None = None
+    """only these goal categories (default: all of --stages)"""
+    workers: int = 1
+    """worker processes (results equal those of one worker)"""
+    batch_envs: int = 4
+    """episodes run in lockstep per process"""
+    max_steps: int = 500
+    """actions per episode at most"""
+    episodes_limit: int | None = None
+    """at most this many episodes per category"""
+    image_size: int | None = None
+    """camera resolution (default: the preset's)"""
+    library: str | None = None
+    """furniture library (default: the preset's)"""
+    seed: int = 0
+    """seed of stochastic policies (baselines)"""
+    stop_prob: float = 0.02
+    """random baseline: probability of stop at each step"""
+    stop_after: int | None = None
+    """forward baseline: call stop after this many actions (default: never)"""
+    video_dir: Path | None = None
+    """write <episode_id>.mp4 (RGB | depth) here"""
+    topdown_dir: Path | None = None
+    """write <episode_id>.png (top-down path) here"""
+    out: Path | None = None
+    """write the result JSON here"""
+    json: bool = False
+    """print the result JSON instead of the table"""
+    progress: bool = True
+    """show a progress bar"""
+
+
+def main(args: Args) -> None:
+    from continual.evaluate import format_table, run_evaluation
+
+    baseline_kwargs = {"random": {"seed": args.seed, "stop_prob": args.stop_prob},
+                       "forward": {"seed": args.seed, "stop_after": args.stop_after}}.get(args.baseline or "", {})
+    result = run_evaluation(
+        checkpoint=args.checkpoint, baseline=args.baseline, arch=args.arch, backbones_dir=args.backbones,
+        baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,
+        categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
+        episodes_limit=args.episodes_limit, image_size=args.image_size, library=args.library, seed=args.seed,
+        video_dir=args.video_dir, topdown_dir=args.topdown_dir, progress=args.progress and not args.json)
+    print(json.dumps(result.to_json()) if args.json else format_table(result))
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))

@@ -1,0 +1,58 @@
+"""bench_train: FLOPs per frame (counter + analytic LSTM), MFU arithmetic, and the script's JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from agents.flops import count_flops, lstm_flops_per_step, policy_flops_per_frame, uncounted_lstm_flops_per_step
+from agents.policy import PolicyConfig
+from agents.registry import ARCHS, make_policy
+from agents.synthetic import random_batch
+
+ROOT = Path(__file__).resolve().parent.parent
+KEYS = {"train_frames_per_s", "rollout_steps_per_s", "rollout_steps_per_s_b8", "mfu", "forward_flops_per_frame",
+        "train_flops_per_frame", "parameters"}
+
+
+def test_linear_and_attention_flops_are_counted():
+    assert count_flops(lambda: nn.Linear(8, 4)(torch.zeros(3, 8))) == 2 * 3 * 8 * 4
+    q = torch.zeros(1, 2, 5, 4)
+    with torch.no_grad():  # the CPU flash kernel, which torch's counter has no formula for
+        flops = count_flops(lambda: torch.nn.functional.scaled_dot_product_attention(q, q, q, is_causal=True))
+    assert flops == 2 * (2 * 1 * 2 * 5 * 5 * 4)
+
+
+def test_lstm_flops_are_added_analytically():
+    lstm = nn.LSTM(8, 16, num_layers=2)
+    assert lstm_flops_per_step(lstm) == 2 * 4 * 16 * (8 + 16) + 2 * 4 * 16 * (16 + 16)
+    assert uncounted_lstm_flops_per_step(lstm) in (0, lstm_flops_per_step(lstm))
+    policy = make_policy("rnn", PolicyConfig(rgb_dim=8, depth_dim=4, rnn_hidden=16))
+    flops = policy_flops_per_frame(policy, random_batch("rnn", policy.config, batch_size=2, steps=3))
+    assert flops["forward"] >= lstm_flops_per_step(policy.decoder.lstm)
+    assert 2.5 < flops["train"] / flops["forward"] < 3.5
+
+
+def test_bench_script_prints_json_with_the_keys():
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--batch-size", "2", "--steps", "4",
+         "--warmup", "0", "--timed", "1", "--rollout-steps", "2", "--matmul-n", "128", "--json"],
+        capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(ARCHS) <= set(doc) and doc["matmul_gflops"] > 0 and doc["batch"] == [2, 4]
+    for arch in ARCHS:
+        assert KEYS <= set(doc[arch]), arch
+        assert doc[arch]["train_frames_per_s"] > 0 and doc[arch]["mfu"] > 0
+
+
+def test_bench_script_refuses_unknown_arch():
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--archs", "rnnn"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 2 and proc.stderr.strip() == (
+        "error: unknown arch 'rnnn' (expected one of: rnn, transformer, bev, llm)")

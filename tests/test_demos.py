@@ -1,0 +1,313 @@
+"""Expert and demonstration collection: hand-made layouts, stored trajectories, round trips, resume (also after
+kill -9), one vs two workers, bad input. Procedural furniture and a temporary CNAV_DATA keep it fast and off data/."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import tyro
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+from cnav_sapien.constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
+from cnav_sapien.demos import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, ExpertPolicy, collect_demos, load_stage
+from cnav_sapien.demos.collect import partition
+from cnav_sapien.demos.store import stage_dir
+from cnav_sapien.episodes import get_episodes
+from cnav_sapien.expert import ShortestPathExpert
+from cnav_sapien.geodesic import GeodesicMap, build_occupancy
+from cnav_sapien.presets import get_preset
+from cnav_sapien.scenes.cache import House, load_house
+from cnav_sapien.scenes.handmade import corridor_spec, l_room_spec
+
+REPO = Path(__file__).resolve().parent.parent
+LIB = "procedural"
+STAGES = (2, 3)  # two short stages: one collector routes trajectories to two stores
+OBSERVATIONS = ("rgb", "depth", "gps", "compass", "tilt", "objectgoal", "prev_action", "expert_action")
+FAST = dict(library=LIB, progress=False, chunk_frames=40)
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        root = tmp_path_factory.mktemp("cnav_data")
+        mp.setenv("CNAV_DATA", str(root))
+        mp.setenv("LP_NUM_THREADS", "1")
+        yield root
+
+
+@pytest.fixture(scope="module")
+def reference(data_root):
+    """Stages 2 and 3 of tiny, collected by one worker in one run."""
+    summary = collect_demos("hm3d", "tiny", STAGES, data_root / "ref", workers=1, **FAST)
+    return summary, {s: load_stage("hm3d", "tiny", s, data_root / "ref") for s in STAGES}
+
+
+def assert_same(a, b):
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in a.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
+
+
+# ------------------------------------------------------------------ expert
+def run_expert(house: House, category: str, pose: tuple[float, float, float], max_steps: int = 300):
+    """The env's motion rules (exact moves, refused collisions; the camera stays level) driven by the expert."""
+    expert = ShortestPathExpert(house, category)
+    x, y, yaw = pose
+    for step in range(max_steps):
+        a = expert.act((x, y, yaw, 0.0))
+        if a == STOP:
+            return house.geo.in_goal_region(category, x, y), step + 1
+        if a == MOVE_FORWARD:
+            nx, ny = x + NAV.forward_step_m * math.cos(yaw), y + NAV.forward_step_m * math.sin(yaw)
+            if house.geo.grid.segment_free(x, y, nx, ny):
+                x, y = nx, ny
+        elif a in (TURN_LEFT, TURN_RIGHT):
+            turn = math.radians(NAV.turn_angle_deg) * (1 if a == TURN_LEFT else -1)
+            yaw = (yaw + turn + math.pi) % (2 * math.pi) - math.pi
+        else:
+            raise AssertionError(f"unexpected action {a} with a level camera")
+    return False, max_steps
+
+
+@pytest.mark.parametrize("spec, category, start", [
+    (corridor_spec(length=6.0, category="toilet"), "toilet", (0.5, 0.6, math.pi)),  # facing away from the goal
+    (l_room_spec(category="plant"), "plant", (0.5, 0.6, 0.0)),  # around the corner
+])
+def test_expert_reaches_the_goal_in_hand_made_layouts(spec, category, start):
+    house = House(spec, GeodesicMap(build_occupancy(spec)))
+    d0 = house.geo.distance(category, start[0], start[1])
+    assert math.isfinite(d0) and d0 > 1.0
+    success, steps = run_expert(house, category, start)
+    assert success
+    assert steps <= d0 / NAV.forward_step_m + 16  # about the shortest path plus the turns
+
+
+def test_expert_reaches_the_goal_in_generated_houses(data_root):
+    preset = get_preset("tiny")
+    for stage in (1, 2, 3, 4):
+        for e in get_episodes("hm3d", stage, "train", "tiny", library=LIB):
+            house = load_house(e.house_seed, preset.house, LIB)
+            assert run_expert(house, e.goal_category, (e.start_x, e.start_y, e.start_yaw))[0], e.episode_id
+
+
+def test_expert_policy_noise_is_keyed_by_episode_and_step():
+    from tensordict import TensorDict
+
+    def act(noise, keys, episode, steps, expert):
+        td = TensorDict(expert_action=torch.tensor([[expert]] * len(steps)),
+                        episode_index=torch.tensor([[episode]] * len(steps)), step=torch.tensor(steps)[:, None],
+                        batch_size=[len(steps)])
+        return ExpertPolicy(noise, seed=3, episode_keys=keys)(td)["action"].tolist()
+
+    steps = list(range(200))
+    assert act(0.0, None, 0, steps, MOVE_FORWARD) == [MOVE_FORWARD] * 200
+    noisy = act(0.3, [5, 9], 1, steps, MOVE_FORWARD)
+    assert noisy == act(0.3, [9], 0, steps, MOVE_FORWARD)  # same stable key 9, another file index
+    assert noisy != act(0.3, [5, 9], 0, steps, MOVE_FORWARD)
+    assert 20 < sum(a != MOVE_FORWARD for a in noisy) < 100 and set(noisy) <= {MOVE_FORWARD, TURN_LEFT, TURN_RIGHT}
+    assert act(0.9, None, 0, steps, STOP) == [STOP] * 200
+
+
+def test_partition_is_contiguous_and_balanced():
+    assert partition([1.0] * 10, 1) == [0]
+    assert partition([1.0] * 10, 2) == [0, 5]
+    assert partition([9.0, 1, 1, 1, 1, 1, 1, 1, 1, 1], 2) == [0, 1]
+    assert partition([1.0, 1.0], 2) == [0, 1]
+    with pytest.raises(DemoError):
+        partition([1.0], 2)
+
+
+# ------------------------------------------------------------------ collection
+def test_collected_trajectories_end_with_stop_and_success(reference):
+    summary, stages = reference
+    for stage, demos in stages.items():
+        episodes = get_episodes("hm3d", stage, "train", "tiny", library=LIB)
+        assert summary["stages"][stage]["status"] == "complete" and not summary["stages"][stage]["failed"]
+        assert demos.num_trajectories() == len(episodes)
+        seen = []
+        for traj_id, traj in enumerate(demos.iter_trajectories()):
+            n = traj.shape[0]
+            assert set(ID_KEYS) <= set(traj.keys()) and {("next", k) for k in NEXT_KEYS} <= set(traj.keys(True))
+            assert set(OBSERVATIONS) <= set(traj.keys())
+            assert int(traj["action"][-1]) == STOP and traj["next", "success"][-1].item()
+            assert traj["next", "done"][-1].item() and not traj["next", "done"][:-1].any()
+            assert torch.equal(traj["t"], torch.arange(n)) and (traj["traj_id"] == traj_id).all()
+            assert torch.equal(traj["action"], traj["expert_action"][:, 0])  # no noise
+            e = episodes[int(traj["episode_index"][0])]
+            assert (traj["scene_id"] == e.house_seed).all() and (traj["stage"] == stage).all()
+            assert (traj["category"] == traj["objectgoal"][:, 0]).all()
+            assert traj["rgb"].dtype == torch.uint8 and traj["rgb"].shape == (n, 128, 128, 3)
+            seen.append(int(traj["episode_index"][0]))
+        assert seen == list(range(len(episodes)))  # every episode once, sorted
+
+
+def test_stats_and_histogram(reference, data_root):
+    _, stages = reference
+    stats = json.loads((data_root / "ref" / "hm3d" / "tiny" / "stats.json").read_text())
+    for stage, demos in stages.items():
+        s = stats["stages"][str(stage)]
+        assert s["trajectories"] == demos.num_trajectories() and s["frames"] == len(demos)
+        assert sum(s["action_histogram"].values()) == len(demos) and s["action_histogram"]["stop"] == s["trajectories"]
+        assert s["expert_success"] == 1.0 and 0 < s["expert_spl"] <= 1 and s["median_length"] > 0
+    assert set(stats["stages"]) == {str(s) for s in STAGES}
+    assert (data_root / "ref" / "hm3d" / "tiny" / "trajectory_lengths.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_buffer_dumps_loads_round_trip_is_exact(reference, tmp_path):
+    _, stages = reference
+    demos = stages[STAGES[0]]
+    demos.buffer.dumps(tmp_path / "copy")
+    restored = TensorDictReplayBuffer(storage=LazyMemmapStorage(len(demos)))
+    restored.loads(tmp_path / "copy")
+    assert len(restored) == len(demos)
+    assert_same(restored.storage[: len(demos)], demos.data)
+    assert_same(load_stage("hm3d", "tiny", STAGES[0], demos.directory.parents[2]).data, demos.data)
+
+
+def test_window_sampler_stays_inside_trajectories(reference):
+    _, stages = reference
+    sampler = stages[STAGES[0]].window_sampler(slice_len=8, batch_size=5, generator=torch.Generator().manual_seed(0))
+    windows = sampler.sample()
+    assert windows.shape == (5, 8)
+    mask = windows["collector", "mask"]
+    for row, valid in zip(windows, mask, strict=True):
+        assert (row["traj_id"][valid] == row["traj_id"][0]).all()
+        assert torch.equal(row["t"][valid], row["t"][0] + torch.arange(int(valid.sum())))
+
+
+def test_two_workers_collect_the_same_trajectories(reference, data_root):
+    _, stages = reference
+    summary = collect_demos("hm3d", "tiny", STAGES, data_root / "two", workers=2, **FAST)
+    assert summary["collection"]["workers"] == 2
+    for stage in STAGES:
+        assert_same(load_stage("hm3d", "tiny", stage, data_root / "two").data, stages[stage].data)
+
+
+def test_resume_after_interruption_neither_duplicates_nor_drops(reference, data_root):
+    _, stages = reference
+    root = data_root / "resume"
+    first = collect_demos("hm3d", "tiny", STAGES, root, workers=1, stop_after_chunks=1, **FAST)
+    assert first["collection"]["interrupted"]
+    partial = [s for s in STAGES if first["stages"][s]["status"] == "partial"]
+    assert partial
+    with pytest.raises(DemoNotFoundError, match="incomplete"):
+        load_stage("hm3d", "tiny", partial[0], root)
+    done_before = {s: first["stages"][s]["attempted"] for s in STAGES}
+    second = collect_demos("hm3d", "tiny", STAGES, root, workers=1, **FAST)
+    assert second["collection"]["trajectories"] == sum(stages[s].num_trajectories() - done_before[s] for s in STAGES)
+    for stage in STAGES:
+        assert_same(load_stage("hm3d", "tiny", stage, root).data, stages[stage].data)
+    third = collect_demos("hm3d", "tiny", STAGES, root, workers=1, **FAST)
+    assert "collection" not in third and all(third["stages"][s]["status"] == "skipped" for s in STAGES)
+
+
+def test_kill_9_never_leaves_a_stage_that_loads_as_complete(reference, data_root):
+    _, stages = reference
+    root, stage = data_root / "killed", STAGES[0]
+    code = (f"from cnav_sapien.demos import collect_demos; collect_demos('hm3d', 'tiny', ({stage},), {str(root)!r}, "
+            f"library={LIB!r}, progress=False, chunk_frames=20)")
+    (root / "tmp").mkdir(parents=True)  # the killed run's temporary episode file stays in the test's folder
+    proc = subprocess.Popen([sys.executable, "-c", code], env=os.environ | {"TMPDIR": str(root / "tmp")},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    manifest = stage_dir("hm3d", "tiny", stage, root) / "manifest.json"
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None:
+        if manifest.exists() and json.loads(manifest.read_text())["chunks"]:
+            break
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    state = json.loads(manifest.read_text())
+    assert state["status"] == "partial" and 0 < len(state["results"]) < stages[stage].num_trajectories()
+    with pytest.raises(DemoNotFoundError):
+        load_stage("hm3d", "tiny", stage, root)
+    collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    assert_same(load_stage("hm3d", "tiny", stage, root).data, stages[stage].data)
+    assert not list(stage_dir("hm3d", "tiny", stage, root).rglob("*.tmp-*"))
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(split="hm4d"), "unknown split 'hm4d'"),
+    (dict(preset="huge"), "unknown preset 'huge'"),
+    (dict(stages=(5,)), "unknown stage 5"),
+    (dict(workers=0), "workers must be an integer >= 1"),
+    (dict(noise=1.5), "noise must be in"),
+])
+def test_bad_arguments_raise_one_line(kwargs, message, data_root):
+    args = dict(split="hm3d", preset="tiny", stages=(1,), workers=1) | kwargs
+    with pytest.raises(DemoError, match=message) as info:
+        collect_demos(args.pop("split"), args.pop("preset"), args.pop("stages"), data_root / "bad", **args, **FAST)
+    assert "\n" not in str(info.value)
+
+
+def test_foreign_and_mismatched_directories_are_refused_and_kept(reference, data_root):
+    foreign = stage_dir("hm3d", "tiny", STAGES[0], data_root / "foreign")
+    foreign.mkdir(parents=True)
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(DemoError, match="holds something else"):
+        collect_demos("hm3d", "tiny", STAGES, data_root / "foreign", **FAST)
+    assert (foreign / "notes.txt").read_text() == "mine"
+    (data_root / "other" / "hm3d" / "tiny").mkdir(parents=True)
+    (data_root / "other" / "hm3d" / "tiny" / "results.csv").write_text("x")
+    with pytest.raises(DemoError, match="holds something else"):
+        collect_demos("hm3d", "tiny", STAGES, data_root / "other", **FAST)
+    with pytest.raises(DemoError, match="collected with noise=0.0 .asked: noise=0.1"):
+        collect_demos("hm3d", "tiny", STAGES, data_root / "ref", noise=0.1, **FAST)
+    with pytest.raises(DemoError, match="collected with seed=0"):
+        load_stage("hm3d", "tiny", STAGES[0], data_root / "ref", seed=1)
+    stage = STAGES[0]
+    assert load_stage("hm3d", "tiny", stage, data_root / "ref").num_trajectories() == \
+        reference[1][stage].num_trajectories()
+    with pytest.raises(DemoNotFoundError, match="no demos"):
+        load_stage("hm3d", "tiny", 4, data_root / "ref")
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("truncate", "truncated or corrupt"),
+    ("flip", "corrupt"),
+    ("manifest", "not valid JSON"),
+])
+def test_corrupt_or_truncated_stages_are_refused(reference, tmp_path, damage, message):
+    _, stages = reference
+    copy = stage_dir("hm3d", "tiny", STAGES[0], tmp_path)
+    shutil.copytree(stages[STAGES[0]].directory, copy)
+    storage = copy / "buffer" / "storage"
+    if damage == "truncate":
+        with open(storage / "rgb.memmap", "r+b") as f:
+            f.truncate(1000)
+    elif damage == "flip":
+        data = bytearray((storage / "action.memmap").read_bytes())
+        data[8] ^= 0x01
+        (storage / "action.memmap").write_bytes(bytes(data))
+    else:
+        (copy / "manifest.json").write_text("{ not json")
+    with pytest.raises(DemoError, match=message) as info:
+        load_stage("hm3d", "tiny", STAGES[0], tmp_path)
+    assert "\n" not in str(info.value)
+
+
+def test_script_prints_one_error_line_and_exits_2(data_root, capsys):
+    """The script's own parsing and error path, run in this process (a subprocess would add ~10 s of imports)."""
+    spec = importlib.util.spec_from_file_location("collect_demos_script", REPO / "scripts" / "collect_demos.py")
+    script = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = script  # dataclasses resolve annotations through it
+    spec.loader.exec_module(script)
+    for argv, expected in ((["--workers", "0"], "workers must be an integer >= 1"),
+                           (["--split", "hm4d"], "unknown split 'hm4d'"), (["--stages", "7"], "unknown stage 7")):
+        args = tyro.cli(script.Args, args=[*argv, "--out", str(data_root / "script"), "--no-progress"])
+        assert script.main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0], err
+    assert not (data_root / "script").exists()

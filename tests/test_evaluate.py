@@ -1,0 +1,160 @@
+"""Closed-loop evaluation: sane per-category metrics, workers=2 equal to workers=1, baselines, the expert
+oracle at SR 100 (validates the loop), videos and top-down pictures, and the CLI's one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from agents.backbones import SmallBackboneConfig, save_backbones, small_backbones
+from agents.bc import save_policy
+from agents.policy import PolicyConfig
+from agents.registry import make_policy
+from cnav_sapien.constants import STOP
+from continual.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
+from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, partition, resolve_stages
+
+ROOT = Path(__file__).resolve().parent.parent
+IMAGE = 32
+TINY_BACKBONES = SmallBackboneConfig(image_size=IMAGE, rgb_channels=(8, 8, 8, 8), rgb_dim=16,
+                                     depth_channels=(8, 8, 8, 8), depth_dim=8)
+TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
+                           rnn_hidden=32, bev_dim=16)
+
+
+@pytest.fixture(scope="module")
+def backbones():
+    torch.manual_seed(0)
+    return small_backbones(TINY_BACKBONES).eval().requires_grad_(False)
+
+
+def walking_policy(arch: str):
+    """A random tiny policy that rarely stops, so episodes run to max_steps with varied actions."""
+    torch.manual_seed(1)
+    policy = make_policy(arch, TINY_POLICY)
+    with torch.no_grad():
+        policy.decoder.head.bias[STOP] = -30.0
+    return policy
+
+
+def test_resolve_stages():
+    assert resolve_stages("hm3d", ["toilet", "bed"], None) == ([1, 2], ["bed", "toilet"])
+    assert resolve_stages("hm3d", None, [2]) == ([2], ["toilet"])
+    with pytest.raises(EvaluationError, match="not in split 'hm3d'"):
+        resolve_stages("hm3d", ["sink"], None)
+    with pytest.raises(EvaluationError, match="not introduced by stages"):
+        resolve_stages("hm3d", ["sofa"], [1])
+    assert [list(r) for r in partition(5, 2)] == [[0, 1], [2, 3, 4]]
+
+
+def test_policy_evaluation_metrics_are_sane(backbones, tmp_path):
+    policy = walking_policy("transformer")
+    result = evaluate_policy(policy, backbones, split="hm3d", preset="tiny", categories=["bed", "toilet"],
+                             max_steps=12, episodes_limit=2, image_size=IMAGE, progress=False, batch_envs=3,
+                             video_dir=tmp_path / "videos", topdown_dir=tmp_path / "topdown")
+    assert result.stages == [1, 2] and list(result.per_category) == ["bed", "toilet"]
+    assert len(result.episodes) == 4 and all(1 <= e.steps <= 12 for e in result.episodes)
+    for category, m in result.per_category.items():
+        rows = [e for e in result.episodes if e.category == category]
+        assert m["episodes"] == len(rows) == 2
+        assert math.isclose(m["sr"], 100 * sum(e.success for e in rows) / len(rows))
+        assert 0.0 <= m["spl"] <= m["sr"] <= 100.0 and 0.0 <= m["soft_spl"] <= 100.0
+    assert math.isclose(result.sr, sum(m["sr"] for m in result.per_category.values()) / 2)
+    assert result.steps == sum(e.steps for e in result.episodes)
+    doc = json.loads(json.dumps(result.to_json(), allow_nan=False))
+    assert EvalResult.from_json(doc) == result
+    assert all(Path(p).stat().st_size > 0 for p in result.videos + result.topdowns)
+    assert len(result.videos) == len(result.topdowns) == 4
+    assert policy.training  # restored after evaluation
+
+
+def test_workers_equal_one_worker(backbones):
+    policy = walking_policy("bev")  # covers the BEV map and the state-dict transfer
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed", "toilet"], max_steps=8, episodes_limit=2,
+                  image_size=IMAGE, progress=False, batch_envs=2)
+    one = evaluate_policy(policy, backbones, workers=1, **kwargs)
+    two = evaluate_policy(policy, backbones, workers=2, **kwargs)
+    assert [e.to_json() for e in one.episodes] == [e.to_json() for e in two.episodes]
+    assert one.per_category == two.per_category
+
+
+def test_baselines_run_and_do_not_depend_on_batching():
+    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=25, image_size=IMAGE,
+                  progress=False, seed=3)
+    a = evaluate_policy(RandomPolicy(seed=0, stop_prob=0.1), None, batch_envs=1, **kwargs)
+    b = evaluate_policy(RandomPolicy(seed=0, stop_prob=0.1), None, batch_envs=3, **kwargs)
+    assert [e.to_json() for e in a.episodes] == [e.to_json() for e in b.episodes]
+    assert any(e.called_stop for e in a.episodes) and 0.0 <= a.sr <= 100.0
+    forward = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, **kwargs)
+    assert all(e.steps == 25 and not e.called_stop and not e.success for e in forward.episodes)
+    assert forward.sr == 0.0 and forward.per_category["chair"]["episodes"] == 3
+    assert any(e.path_length > 0 for e in forward.episodes)
+
+
+def test_forward_until_blocked_turns_when_blocked():
+    policy = ForwardUntilBlockedPolicy(seed=0, max_turns=3, stop_after=4)
+    state = policy.initial_state(1)
+    obs = {"gps": torch.zeros(1, 2), "prev_action": torch.tensor([6]), "episode_seed": torch.tensor([7])}
+    logits, state = policy.act(obs, state)
+    assert int(logits.argmax(-1)) == 1  # move_forward
+    obs = {**obs, "prev_action": torch.tensor([1])}  # gps unchanged after a forward move: blocked
+    logits, state = policy.act(obs, state)
+    assert int(logits.argmax(-1)) in (2, 3)
+    for _ in range(3):
+        logits, state = policy.act(obs, state)
+    assert int(logits.argmax(-1)) == STOP  # the action after stop_after = 4 others
+    with pytest.raises(BaselineError, match="unknown baseline 'walk'"):
+        make_baseline("walk")
+
+
+def test_expert_oracle_gets_sr_100():
+    result = evaluate_policy(ExpertPolicy(), None, split="hm3d", preset="tiny", categories=None, stages=[1],
+                             max_steps=500, image_size=IMAGE, progress=False)
+    assert len(result.episodes) == 9
+    assert result.sr == 100.0 and all(m["sr"] == 100.0 for m in result.per_category.values())
+    assert all(e.called_stop and e.distance_to_goal == 0.0 for e in result.episodes)
+    assert 50.0 < result.spl <= 100.0
+
+
+def test_mismatched_backbones_are_refused(backbones):
+    policy = make_policy("rnn", PolicyConfig(rgb_dim=32, depth_dim=8, rnn_hidden=16))
+    with pytest.raises(EvaluationError, match="rgb_dim 32, but the backbones give 16"):
+        evaluate_policy(policy, backbones, split="hm3d", preset="tiny", categories=["bed"], progress=False)
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate_policy.py"), *args],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+
+
+def test_cli_checkpoint_json(backbones, tmp_path):
+    save_policy(tmp_path / "policy.pt", walking_policy("rnn"))
+    save_backbones(tmp_path / "backbones", backbones)
+    proc = _cli("--checkpoint", str(tmp_path / "policy.pt"), "--arch", "rnn", "--backbones",
+                str(tmp_path / "backbones"), "--stages", "1", "--categories", "plant", "--max-steps", "5",
+                "--episodes-limit", "1", "--image-size", str(IMAGE), "--json")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["policy"] == "rnn" and list(doc["per_category"]) == ["plant"]
+    assert doc["episodes"][0]["steps"] == 5
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--baseline", "walk"], "error: unknown baseline 'walk'"),
+    (["--checkpoint", "{bad}"], "is unreadable"),
+    (["--checkpoint", "{bad}", "--arch", "rnnn"], "error: unknown arch 'rnnn'"),
+    ([], "error: give exactly one of --checkpoint PATH or --baseline NAME"),
+])
+def test_cli_errors_are_one_line(tmp_path, args, message):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    proc = _cli(*[a.replace("{bad}", str(bad)) for a in args])
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr

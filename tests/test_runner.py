@@ -1,0 +1,85 @@
+"""The stage runner end to end on the tiny preset: a valid results.json, resume at the right stage, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from continual.results import load_results
+from continual.runner import RunConfig, RunError, run_stages, validate
+
+
+def _cfg(tmp_path, **kw) -> RunConfig:
+    base = dict(arch="transformer", method="cnav", split="hm3d", preset="tiny", out=str(tmp_path / "runs"),
+                max_train_steps=2, eval_episodes_per_category=1, eval_max_steps=25)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("run")
+    cfg = _cfg(tmp)
+    results = run_stages(cfg, progress=False)
+    return cfg, tmp, results
+
+
+def test_tiny_run_writes_valid_results(finished_run):
+    cfg, _, results = finished_run
+    run_dir = tmp_run_dir(cfg)
+    loaded = load_results(run_dir / "results.json")  # validates the contract
+    assert [s.stage for s in loaded.stages] == [1, 2, 3, 4]
+    assert results["stages"][0]["categories"] == ["bed", "chair", "plant"]
+    assert results["stages"][3]["new_categories"] == ["sofa"]
+    assert set(results["stages"][3]["per_category"]) == {"bed", "chair", "plant", "toilet", "tv_monitor", "sofa"}
+    assert results["memory"]["buffer_bytes"] > 0 and results["memory"]["raw_replay_bytes"] > 0
+    assert (run_dir / "report.md").exists() and (run_dir / "sr_spl.png").exists()
+
+
+def test_resume_continues_at_first_unfinished_stage(finished_run, capsys):
+    cfg, _, results = finished_run
+    run_dir = tmp_run_dir(cfg)
+    kept = (run_dir / "stage_2" / "policy.pt").stat().st_mtime_ns
+    (run_dir / "stage_3" / "done.json").unlink()  # as if killed during stage 3
+    (run_dir / "results.json").unlink()
+    again = run_stages(cfg, progress=False)
+    out = capsys.readouterr().out
+    assert "stage 1 (1: bed, chair, plant) already done" in out and "stage 2 (2: toilet) already done" in out
+    assert "stage 3 (3: tv_monitor) already done" not in out
+    assert (run_dir / "stage_2" / "policy.pt").stat().st_mtime_ns == kept
+    assert [s["stage"] for s in again["stages"]] == [1, 2, 3, 4]
+    assert again["stages"][:2] == results["stages"][:2]
+
+
+def test_resume_with_other_configuration_is_refused(finished_run):
+    cfg, tmp, _ = finished_run
+    other = _cfg(tmp, max_train_steps=3)
+    with pytest.raises(RunError, match="belongs to another configuration"):
+        run_stages(other, progress=False)
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(arch="rnnn"), "unknown arch 'rnnn'"),
+    (dict(method="ewc"), "unknown method 'ewc'"),
+    (dict(ablations=("no_xx",)), "unknown ablation"),
+    (dict(method="finetune", ablations=("no_kd",)), "only apply to method 'cnav'"),
+    (dict(split="hm4d"), "unknown split 'hm4d'"),
+    (dict(stage_order=(1, 2, 2, 4)), "not a permutation"),
+    (dict(arch="rnn", method="lora"), "rnn"),
+])
+def test_bad_configuration_is_one_clear_error(tmp_path, kw, message):
+    with pytest.raises(ValueError, match=message):
+        validate(_cfg(tmp_path, **kw))
+
+
+def tmp_run_dir(cfg: RunConfig):
+    from pathlib import Path
+
+    return Path(cfg.out) / cfg.name()
+
+
+def test_config_json_records_identity(finished_run):
+    cfg, _, _ = finished_run
+    stored = json.loads((tmp_run_dir(cfg) / "config.json").read_text())
+    assert stored["identity"]["arch"] == "transformer" and stored["constants"]["paper"]["lambda_kd"] == 5.0
