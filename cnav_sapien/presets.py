@@ -38,7 +38,7 @@ PRESETS: dict[str, Preset] = {
                    geodesic_range_m=(1.0, 5.0), epochs=20, replay_per_category=3, house=TINY_HOUSE,
                    pretrain_houses=2, max_train_steps=40, batch_size=8, eval_max_steps=100),
     "small": Preset("small", train_houses=40, eval_houses=10, demos_per_category=100,
-                    eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=10,
+                    eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=100,
                     replay_per_category=20),
     "paper": Preset("paper", train_houses=800, eval_houses=20, demos_per_category=2000,
                     eval_episodes_per_category=200, geodesic_range_m=(1.5, 20.0), epochs=PAPER.epochs,

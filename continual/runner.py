@@ -32,6 +32,9 @@ from .stage_data import FeatureStageData
 from .strategies import load_strategy, make_strategy, parse_ablations
 
 
+FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
+
+
 class RunError(ValueError):
     """A bad run configuration or a run folder that belongs to another configuration."""
 
@@ -59,6 +62,7 @@ class RunConfig:
     eval_max_steps: int | None = None  # None: the preset's
     library: str | None = None
     backbones: str | None = None  # a backbone weights folder; None: the shipped default
+    torch_threads: int = 1  # 2 threads are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared
     policy_overrides: dict = field(default_factory=dict)
 
     def name(self) -> str:
@@ -72,7 +76,7 @@ class RunConfig:
     def identity(self) -> dict:
         """The fields a resumed run must share with the run folder."""
         d = asdict(self)
-        for k in ("out", "run_name", "collect_workers", "eval_workers"):
+        for k in ("out", "run_name", "collect_workers", "eval_workers", "torch_threads"):
             d.pop(k)
         d["ablations"] = list(d["ablations"])
         d["stage_order"] = list(d["stage_order"])
@@ -168,6 +172,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     cfg = validate(cfg)
     preset = get_preset(cfg.preset)
     run_dir = prepare_run_dir(cfg)
+    torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(cfg)
     config = PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides)
@@ -271,6 +276,7 @@ class SingleStageConfig:
     library: str | None = None
     backbones: str | None = None
     baselines: bool = True
+    torch_threads: int = 1
     policy_overrides: dict = field(default_factory=dict)
 
 
@@ -283,6 +289,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
     categories = list(stage_categories(cfg.split, cfg.stage))
+    torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
                         collect_workers=cfg.collect_workers, library=cfg.library, backbones=cfg.backbones)
     torch.manual_seed(cfg.seed)
@@ -307,7 +314,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     rows = {cfg.arch: evaluate_policy(policy, backbones, **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
-        rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed), backbones, **kwargs)
+        rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
+                                          backbones, **kwargs)
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_frames": data.frames(), "trajectories": len(data),
