@@ -1,4 +1,4 @@
-"""Demonstration collection rate with 1 and 2 workers vs the raw SAPIEN render rate (docs/demos.md).
+"""Demonstration collection rate with 1 and 2 workers vs the raw SAPIEN render rate (README.md (Expert demonstrations)).
 
     python scripts/bench_collect.py --json
 """

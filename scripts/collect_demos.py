@@ -1,4 +1,4 @@
-"""Collect expert demonstrations per stage into torchrl replay buffers (docs/demos.md).
+"""Collect expert demonstrations per stage into torchrl replay buffers (README.md (Expert demonstrations)).
 
     python scripts/collect_demos.py --split hm3d --preset tiny
     python scripts/collect_demos.py --split mp3d --preset small --stages 1 2 --workers 2 --noise 0.1

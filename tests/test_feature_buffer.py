@@ -21,7 +21,7 @@ from continual.keyframes import LOFSelector, UniformSelector
 from continual.lof import select_keyframes
 
 REPO = Path(__file__).resolve().parents[1]
-DOC = REPO / "docs" / "feature_buffer.md"
+DOC = REPO / "README.md"  # its "Feature buffer" section holds the usage example
 NO_PREV = 6
 
 
@@ -316,7 +316,8 @@ def test_docstring_examples():
 
 
 def readme_snippet() -> str:
-    return re.search(r"```python\n(.*?)```", DOC.read_text(), re.S).group(1)
+    section = DOC.read_text().split("## Feature buffer", 1)[1]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
 CHECK_MODULES = """

@@ -6,7 +6,7 @@
 - `write_stats` (`stats.py`): `stats.json` and the trajectory-length histogram.
 - `bench_collect` (`bench.py`): collection rate with 1 and 2 workers vs the raw render rate.
 
-Key schema, layout on disk and resume semantics: docs/demos.md.
+Key schema, layout on disk and resume semantics: README.md (Expert demonstrations).
 """
 
 from __future__ import annotations
