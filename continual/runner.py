@@ -31,7 +31,6 @@ from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 from .stage_data import FeatureStageData
 from .strategies import load_strategy, make_strategy, parse_ablations
 
-
 FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
 
 

@@ -35,8 +35,9 @@ from ..constants import ACTIONS, NUM_ACTIONS
 DEMOS_FORMAT = "cnav-demos"
 DEMOS_VERSION = 1
 MANIFEST = "manifest.json"
-# per-step keys of a stored trajectory (README.md (Expert demonstrations)): every env observation (rgb, depth, gps, compass, tilt,
-# objectgoal, prev_action, expert_action), `action`, the bookkeeping ID_KEYS and ("next", NEXT_KEYS)
+# per-step keys of a stored trajectory (README, "Expert demonstrations"): every env observation (rgb, depth,
+# gps, compass, tilt, objectgoal, prev_action, expert_action), `action`, the bookkeeping ID_KEYS and
+# ("next", NEXT_KEYS)
 ID_KEYS = ("traj_id", "t", "scene_id", "episode_index", "category", "stage")
 NEXT_KEYS = ("done", "terminated", "truncated", "success", "spl", "reward")
 DIGEST_KEYS = ("traj_id", "t", "action", "episode_index")  # checked on load (cheap; catches most damage)
