@@ -38,6 +38,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from cnav_sapien.constants import NAV, NUM_CATEGORIES
+from cnav_sapien.fileio import atomic_write_bytes
 
 from .clip_rn50 import (
     CLIP_RESNETS,
@@ -47,7 +48,7 @@ from .clip_rn50 import (
     clip_preprocess,
     load_clip_resnet,
 )
-from .files import atomic_torch_save, atomic_write_bytes, sha256_file
+from .files import atomic_torch_save, sha256_file
 
 BACKBONE_FORMAT = "cnav-backbones/1"
 WEIGHTS_FILE = "weights.pt"

@@ -9,22 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 from pathlib import Path
 
 import torch
 
+from cnav_sapien.fileio import atomic_write_bytes
+
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 TOKENIZER_DIR = ASSETS_DIR / "tokenizer"
 GOAL_EMBEDDINGS_PATH = ASSETS_DIR / "goal_embeddings.pt"
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def atomic_torch_save(obj: object, path: str | Path) -> None:

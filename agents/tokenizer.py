@@ -21,8 +21,9 @@ import tempfile
 from pathlib import Path
 
 from cnav_sapien.constants import ACTION_TOKENS, CATEGORIES, OBSERVATION_TOKEN
+from cnav_sapien.fileio import atomic_write_bytes
 
-from .files import TOKENIZER_DIR, atomic_write_bytes
+from .files import TOKENIZER_DIR
 from .goal_text import category_phrase
 
 PROMPT_TEMPLATE = (

@@ -89,13 +89,6 @@ def stable_hash(*parts: object) -> str:
     return h.hexdigest()[:16]
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 class CombinedLibrary:
     """Prefers a primary library per category; falls back to a secondary one where it has no models."""
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .assets import atomic_write_bytes, data_root
+from .assets import data_root
+from .fileio import atomic_write_bytes
 from .presets import Preset, get_preset
 from .scenes.cache import load_house
 from .splits import check_house_range, house_seed, stage_categories

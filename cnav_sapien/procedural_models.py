@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .assets import AssetError, ModelInfo, atomic_write_bytes, cache_root
+from .assets import AssetError, ModelInfo, cache_root
 from .constants import CATEGORIES
+from .fileio import atomic_write_bytes
 
 CACHE_VERSION = 1
 Part = tuple[trimesh.Trimesh, tuple[int, int, int]]

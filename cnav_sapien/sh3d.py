@@ -46,12 +46,12 @@ from .assets import (
     INSTANCE_SPLITS,
     AssetError,
     ModelInfo,
-    atomic_write_bytes,
     cache_root,
     repo_root,
     stable_hash,
 )
 from .constants import CATEGORIES
+from .fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,8 @@ import numpy as np
 from PIL import Image
 from scipy.ndimage import gaussian_filter
 
-from .assets import AssetError, atomic_write_bytes, cache_root, stable_hash
+from .assets import AssetError, cache_root, stable_hash
+from .fileio import atomic_write_bytes
 
 TEXTURE_VERSION = 1  # bump when the generators change: the file names change with it
 TEXTURE_PIXELS = 256

@@ -20,7 +20,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from agents.registry import ARCHS
-from continual.results import RESULTS_FILE, ResultsError, RunResults, atomic_write_text, load_results
+from cnav_sapien.fileio import atomic_write_text
+from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
 from continual.strategies import ABLATIONS, METHODS
 
 METHOD_LABELS: dict[str, str] = {"finetune": "Finetuning", "lora": "LoRA", "lwf": "LwF", "merge": "Merge",

@@ -661,7 +661,7 @@ def _check_compatible(policy: RolloutPolicy, backbones, max_steps: int) -> None:
 
 def save_result(path: str | Path, result: EvalResult) -> Path:
     """Write `result.to_json()` atomically."""
-    from agents.files import atomic_write_bytes
+    from cnav_sapien.fileio import atomic_write_bytes
 
     atomic_write_bytes(path, (json.dumps(result.to_json(), indent=1) + "\n").encode())
     return Path(path)

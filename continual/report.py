@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from agents.registry import ARCHS
+from cnav_sapien.fileio import atomic_write_bytes, atomic_write_text
 from continual.benchmark_table import (
     ARCH_LABELS,
     MISSING,
@@ -37,7 +38,7 @@ from continual.benchmark_table import (
     run_row,
     write_benchmark_table,
 )
-from continual.results import ResultsError, RunResults, atomic_write_bytes, atomic_write_text, load_results
+from continual.results import ResultsError, RunResults, load_results
 
 REPORT_FILE = "report.md"
 COMPARISON_FILE = "comparison.md"

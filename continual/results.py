@@ -36,11 +36,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
+
+from cnav_sapien.fileio import atomic_write_text
 
 RESULTS_FILE = "results.json"
 _STAGE_KEYS = ("stage", "categories", "new_categories", "sr", "spl", "sr_new", "sr_old", "per_category",
@@ -455,23 +456,6 @@ def _check_derived(d: Mapping[str, Any]) -> None:
 
 
 # ---- files ---------------------------------------------------------------------------------------------
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write `data` to `path` through a temporary file in the same folder and `os.replace`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def save_results(path: str | Path, results: RunResults | Mapping[str, Any]) -> Path:
     """Validate and write results.json atomically; `path` is the file or its run folder. Returns the file."""
     path = Path(path)

@@ -23,8 +23,9 @@ import torch
 from agents.bc import load_policy, save_policy, train_bc
 from agents.policy import PolicyConfig
 from agents.registry import check_arch, make_policy
-from cnav_sapien.assets import atomic_write_bytes, data_root
+from cnav_sapien.assets import data_root
 from cnav_sapien.constants import PAPER, constants_as_dict
+from cnav_sapien.fileio import atomic_write_bytes
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 

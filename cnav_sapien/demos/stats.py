@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..assets import atomic_write_bytes
 from ..constants import CATEGORIES
+from ..fileio import atomic_write_bytes
 from ..splits import NUM_STAGES, stage_categories
 from .store import DemoStage, _write_json, open_stage, preset_dir, read_manifest, stage_dir
 

@@ -29,8 +29,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyMemmapStorage, SliceSampler, TensorDictReplayBuffer
 
-from ..assets import atomic_write_bytes, data_root
+from ..assets import data_root
 from ..constants import ACTIONS, NUM_ACTIONS
+from ..fileio import atomic_write_bytes
 
 DEMOS_FORMAT = "cnav-demos"
 DEMOS_VERSION = 1

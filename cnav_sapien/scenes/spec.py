@@ -160,6 +160,6 @@ class SceneSpec:
             raise SceneSpecError(f"{path}: {e}") from None
 
     def save(self, path: str | Path) -> None:
-        from ..assets import atomic_write_bytes
+        from ..fileio import atomic_write_bytes
 
         atomic_write_bytes(Path(path), self.dumps().encode())
