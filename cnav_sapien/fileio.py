@@ -25,3 +25,19 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def replace_directory(staging: Path, directory: Path) -> Path:
+    """Move the complete folder `staging` to `directory`, replacing an existing one only after the move-aside
+    succeeded; `staging` must be on the same file system (create it beside `directory`)."""
+    import shutil
+    import tempfile
+
+    if directory.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{directory.name}.old.", dir=directory.parent))
+        directory.rename(old / directory.name)
+        staging.rename(directory)
+        shutil.rmtree(old)
+    else:
+        staging.rename(directory)
+    return directory

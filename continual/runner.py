@@ -199,13 +199,9 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         t0 = time.perf_counter()
         strategy.before_stage(k, policy, data)
         batch_size = cfg.batch_size or preset.batch_size
-        epoch_batches = len(strategy.training_batches(data, batch_size))
-        steps = (cfg.epochs or preset.epochs) * epoch_batches
-        cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
-        if cap is not None:
-            steps = min(steps, cap)
-        lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
-        log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=max(1, steps),
+        steps = _train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
+        lr = _learning_rate(cfg)
+        log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
                        lr=lr, extra_loss=strategy.extra_loss, progress=progress)
         strategy.after_stage(k, policy, data)
         train_seconds = time.perf_counter() - t0
@@ -237,6 +233,18 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+def _train_steps(cfg: RunConfig | SingleStageConfig, preset, epoch_batches: int) -> int:
+    """Optimiser steps of one stage: epochs x batches per epoch, capped by the run's or the preset's cap."""
+    steps = (cfg.epochs or preset.epochs) * epoch_batches
+    cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
+    return max(1, min(steps, cap) if cap is not None else steps)
+
+
+def _learning_rate(cfg: RunConfig | SingleStageConfig) -> float:
+    """The run's lr, else the paper's (1e-4 for the LLM decoder, 3e-4 otherwise)."""
+    return cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
 
 
 def _per_category(cfg: RunConfig, preset) -> int:
@@ -298,10 +306,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     policy = make_policy(cfg.arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim,
                                                 **cfg.policy_overrides))
     batch_size = cfg.batch_size or preset.batch_size
-    steps = (cfg.epochs or preset.epochs) * len(data.batches(batch_size))
-    cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
-    steps = max(1, min(steps, cap) if cap is not None else steps)
-    lr = cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
+    steps = _train_steps(cfg, preset, len(data.batches(batch_size)))
+    lr = _learning_rate(cfg)
     log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress)
     policy.eval()
     out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"

@@ -37,6 +37,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from agents.policy import NavPolicy
+from cnav_sapien.fileio import replace_directory
 
 STATE_FORMAT = "cnav-strategy/1"
 MEMORY_KINDS: tuple[str, ...] = ("buffer", "raw_replay")
@@ -378,13 +379,7 @@ class Strategy:
         try:
             torch.save(state, staging / "state.pt")
             (staging / "strategy.json").write_text(json.dumps(summary, indent=2) + "\n")
-            if directory.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{directory.name}.old.", dir=directory.parent))
-                directory.rename(old / directory.name)
-                staging.rename(directory)
-                shutil.rmtree(old)
-            else:
-                staging.rename(directory)
+            replace_directory(staging, directory)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
         return directory
