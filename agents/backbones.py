@@ -9,8 +9,10 @@ never runs a backbone. Two RGB backends:
   checkpoint (``.pt``/``.bin`` state dict or ``.safetensors``, e.g. ``open_clip_model.safetensors`` of
   ``timm/resnet50_clip.openai``); 1024-d. Weights cannot be downloaded here, so a path is required.
 - the default small CNNs (`small_backbones`): RGB -> 512-d, depth -> 128-d, pretrained by
-  `pretrain_backbones` on frames of pretraining houses (visible categories, distance, and a cross-modal
-  contrastive term) and stored as ``weights.pt`` + ``manifest.json`` (sha256, config, data seeds).
+  `pretrain_backbones` on frames of pretraining houses (per category: visible, how far, in which image band;
+  plus a cross-modal contrastive term) and stored as ``weights.pt`` + ``manifest.json`` (sha256, config,
+  data seeds). A 4x4 patchify stem keeps them cheap on a CPU; the last feature map is pooled to a coarse
+  grid (not to one vector), so the output keeps *where* things are, which steering toward a goal needs.
 
 Depth always goes through the small depth CNN (no PointNav ResNet-50 checkpoint exists offline).
 
@@ -68,21 +70,32 @@ class SmallBackboneConfig:
     rgb_dim: int = 512
     depth_channels: tuple[int, ...] = (16, 32, 64, 128)
     depth_dim: int = 128
+    stem_stride: int = 4  # patchify stem: kernel = stride = 4, then one stride-2 stage per channel after the first
+    pool_grid: tuple[int, int] = (2, 4)  # rows x columns the last feature map is pooled to before the output layer
 
     @classmethod
     def from_dict(cls, d: dict) -> SmallBackboneConfig:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def _conv_stack(in_ch: int, channels: Sequence[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for ch in channels:
+def _conv_stack(in_ch: int, channels: Sequence[int], stem_stride: int, pool_grid: Sequence[int]) -> nn.Sequential:
+    """Patchify stem (stride `stem_stride`) to channels[0], then per channel a (strided) 3x3 conv and a 3x3 conv;
+    pooled to `pool_grid` and flattened: [N, channels[-1] * rows * cols]."""
+    layers: list[nn.Module] = [nn.Conv2d(in_ch, channels[0], stem_stride, stride=stem_stride, bias=False),
+                               nn.GroupNorm(8, channels[0]), nn.ReLU(inplace=True)]
+    in_ch = channels[0]
+    for i, ch in enumerate(channels):
         layers += [
-            nn.Conv2d(in_ch, ch, 3, stride=2, padding=1, bias=False), nn.GroupNorm(8, ch), nn.ReLU(inplace=True),
+            nn.Conv2d(in_ch, ch, 3, stride=1 if i == 0 else 2, padding=1, bias=False), nn.GroupNorm(8, ch),
+            nn.ReLU(inplace=True),
             nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.GroupNorm(8, ch), nn.ReLU(inplace=True),
         ]
         in_ch = ch
-    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
+    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(tuple(pool_grid)), nn.Flatten())
+
+
+def _pooled_dim(channels: Sequence[int], pool_grid: Sequence[int]) -> int:
+    return channels[-1] * pool_grid[0] * pool_grid[1]
 
 
 def _resize(x: torch.Tensor, size: int, mode: str) -> torch.Tensor:
@@ -100,8 +113,8 @@ class SmallRGBNet(nn.Module):
         super().__init__()
         self.image_size = config.image_size
         self.out_dim = config.rgb_dim
-        self.convs = _conv_stack(3, config.rgb_channels)
-        self.fc = nn.Linear(config.rgb_channels[-1], config.rgb_dim)
+        self.convs = _conv_stack(3, config.rgb_channels, config.stem_stride, config.pool_grid)
+        self.fc = nn.Linear(_pooled_dim(config.rgb_channels, config.pool_grid), config.rgb_dim)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         x = rgb.permute(0, 3, 1, 2).float().div(255.0).sub(0.5).div(0.25)
@@ -115,8 +128,8 @@ class SmallDepthNet(nn.Module):
         super().__init__()
         self.image_size = config.image_size
         self.out_dim = config.depth_dim
-        self.convs = _conv_stack(1, config.depth_channels)
-        self.fc = nn.Linear(config.depth_channels[-1], config.depth_dim)
+        self.convs = _conv_stack(1, config.depth_channels, config.stem_stride, config.pool_grid)
+        self.fc = nn.Linear(_pooled_dim(config.depth_channels, config.pool_grid), config.depth_dim)
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         x = depth.permute(0, 3, 1, 2).float().clamp(NAV.depth_min_m, NAV.depth_max_m) / NAV.depth_max_m
@@ -219,47 +232,63 @@ def open_clip_backbones(clip_path: str | Path, depth: SmallDepthNet, *, model_na
 class BackbonePretrainObjective(nn.Module):
     """Heads and losses that pretrain the small backbones on rendered frames.
 
-    - which categories are visible: multi-label BCE from [rgb_feat, depth_feat];
-    - distance (metres, NaN where undefined) regression: smooth L1 from [rgb_feat, depth_feat];
-    - self-supervised: symmetric InfoNCE between projections of the RGB and the depth feature of the same
-      frame (each modality must recognise its partner among the batch's frames).
+    Per category, from [rgb_feat, depth_feat]:
+    - visible: multi-label BCE;
+    - distance to its nearest visible instance (metres, NaN where not visible): smooth L1 where defined;
+    - image band(s) it appears in (`columns` vertical strips, left to right): multi-label BCE;
+    and a self-supervised term: symmetric InfoNCE between projections of the RGB and the depth feature of the
+    same frame (each modality must recognise its partner among the batch's frames).
+
+    Why these: a navigation policy on frozen features must tell whether *its* goal is in view, how far (to
+    stop within 1 m) and on which side (to turn toward it).
     """
 
-    def __init__(self, rgb_dim: int, depth_dim: int, *, num_categories: int = NUM_CATEGORIES,
+    def __init__(self, rgb_dim: int, depth_dim: int, *, num_categories: int = NUM_CATEGORIES, columns: int = 4,
                  contrastive_dim: int = 128, temperature: float = 0.1, distance_weight: float = 1.0,
-                 contrastive_weight: float = 0.5):
+                 columns_weight: float = 1.0, contrastive_weight: float = 0.5):
         super().__init__()
+        self.num_categories, self.columns = num_categories, columns
         self.visible = nn.Linear(rgb_dim + depth_dim, num_categories)
-        self.distance = nn.Linear(rgb_dim + depth_dim, 1)
+        self.distance = nn.Linear(rgb_dim + depth_dim, num_categories)
+        self.bands = nn.Linear(rgb_dim + depth_dim, num_categories * columns)
         self.rgb_proj = nn.Linear(rgb_dim, contrastive_dim)
         self.depth_proj = nn.Linear(depth_dim, contrastive_dim)
         self.temperature = temperature
         self.distance_weight = distance_weight
+        self.columns_weight = columns_weight
         self.contrastive_weight = contrastive_weight
 
     def forward(self, rgb_feat: torch.Tensor, depth_feat: torch.Tensor, visible: torch.Tensor,
-                distance: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+                distance: torch.Tensor, columns: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """visible [N, C] (0/1), distance [N, C] (NaN where undefined), columns [N, C, columns] (0/1)."""
         joint = torch.cat([F.relu(rgb_feat), F.relu(depth_feat)], dim=-1)
         bce = F.binary_cross_entropy_with_logits(self.visible(joint), visible.float())
         valid = torch.isfinite(distance)
-        pred = self.distance(joint).squeeze(-1)
+        pred = self.distance(joint)
         dist = F.smooth_l1_loss(pred[valid], distance[valid]) if valid.any() else pred.sum() * 0.0
+        band_logits = self.bands(joint).view(-1, self.num_categories, self.columns)
+        bands = F.binary_cross_entropy_with_logits(band_logits, columns.float())
         zr = F.normalize(self.rgb_proj(rgb_feat), dim=-1)
         zd = F.normalize(self.depth_proj(depth_feat), dim=-1)
         logits = zr @ zd.T / self.temperature
         target = torch.arange(len(zr), device=zr.device)
         nce = 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
-        loss = bce + self.distance_weight * dist + self.contrastive_weight * nce
-        return loss, {"loss": loss.item(), "visible_bce": bce.item(), "distance": dist.item(), "nce": nce.item()}
+        loss = bce + self.distance_weight * dist + self.columns_weight * bands + self.contrastive_weight * nce
+        return loss, {"loss": loss.item(), "visible_bce": bce.item(), "distance": dist.item(),
+                      "columns_bce": bands.item(), "nce": nce.item()}
+
+
+FRAME_KEYS = ("rgb", "depth", "visible", "distance", "columns")
 
 
 def _collate_frames(items: list) -> tuple[torch.Tensor, ...]:
     if isinstance(items[0], dict):
-        items = [(it["rgb"], it["depth"], it["visible"], it["distance"]) for it in items]
-    rgb, depth, visible, distance = zip(*items, strict=True)
+        items = [tuple(it[k] for k in FRAME_KEYS) for it in items]
+    rgb, depth, visible, distance, columns = zip(*items, strict=True)
     return (torch.stack([torch.as_tensor(x) for x in rgb]), torch.stack([torch.as_tensor(x) for x in depth]),
             torch.stack([torch.as_tensor(x) for x in visible]).float(),
-            torch.as_tensor([float(x) for x in distance]))
+            torch.stack([torch.as_tensor(x, dtype=torch.float32) for x in distance]),
+            torch.stack([torch.as_tensor(x) for x in columns]).float())
 
 
 def pretrain_backbones(
@@ -271,12 +300,14 @@ def pretrain_backbones(
     """Pretrain the small backbones on `frames_dataset` and (with `out_dir`) save weights + manifest there.
 
     `frames_dataset[i]` is `(rgb uint8 [H,W,3], depth metres [H,W,1], visible multi-hot [NUM_CATEGORIES],
-    distance float)` or a dict with those keys. Returns the backbones and the training summary
-    (the manifest's ``pretrain`` entry). Cosine learning-rate decay, AdamW.
+    distance [NUM_CATEGORIES] (NaN where not visible), columns multi-hot [NUM_CATEGORIES, bands])` or a dict
+    with the keys of `FRAME_KEYS`. Returns the backbones and the training summary (the manifest's ``pretrain``
+    entry). Cosine learning-rate decay, AdamW.
     """
     torch.manual_seed(seed)
     backbones = small_backbones(config).to(device)
-    objective = BackbonePretrainObjective(backbones.rgb_dim, backbones.depth_dim).to(device)
+    bands = int(_collate_frames([frames_dataset[0]])[4].shape[-1])
+    objective = BackbonePretrainObjective(backbones.rgb_dim, backbones.depth_dim, columns=bands).to(device)
     params = [*backbones.parameters(), *objective.parameters()]
     optim = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
     loader = DataLoader(frames_dataset, batch_size=batch_size, shuffle=True, drop_last=len(frames_dataset) > batch_size,
@@ -287,9 +318,9 @@ def pretrain_backbones(
     logs: dict[str, float] = {}
     bar = tqdm(total=total, desc="pretrain backbones", disable=not progress)
     for _ in range(epochs):
-        for rgb, depth, visible, distance in loader:
+        for rgb, depth, visible, distance, columns in loader:
             rgb_feat, depth_feat = backbones(rgb.to(device), depth.to(device))
-            loss, logs = objective(rgb_feat, depth_feat, visible.to(device), distance.to(device))
+            loss, logs = objective(rgb_feat, depth_feat, visible.to(device), distance.to(device), columns.to(device))
             optim.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -300,7 +331,7 @@ def pretrain_backbones(
     bar.close()
     backbones.eval().requires_grad_(False)
     summary = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "frames": len(frames_dataset),
-               "steps": total, "final": logs}
+               "steps": total, "final": logs, "columns": bands}
     if out_dir is not None:
         save_backbones(out_dir, backbones, data_seeds=data_seeds, pretrain=summary)
     return backbones, summary

@@ -16,13 +16,13 @@ from torch.utils.data import Dataset
 
 from cnav_sapien.assets import repo_root
 
-from .backbones import FrozenBackbones, SmallBackboneConfig, load_backbones, pretrain_backbones
+from .backbones import FRAME_KEYS, FrozenBackbones, SmallBackboneConfig, load_backbones, pretrain_backbones
 
 DEFAULT_BACKBONES_DIR = repo_root() / "assets" / "backbones"
 
 
 class FrameDataset(Dataset):
-    """(rgb, depth, visible, distance) items over the tensors of `render_pretrain_frames`."""
+    """(rgb, depth, visible, distance, columns) items over the tensors of `render_pretrain_frames`."""
 
     def __init__(self, frames: dict[str, torch.Tensor]):
         self.frames = frames
@@ -32,17 +32,23 @@ class FrameDataset(Dataset):
 
     def __getitem__(self, i: int):
         f = self.frames
-        return f["rgb"][i], f["depth"][i].float(), f["visible"][i], f["distance"][i]
+        return f["rgb"][i], f["depth"][i].float(), f["visible"][i], f["distance"][i], f["columns"][i]
 
 
-def build_default_backbones(preset: str = "small", frames: int = 4000, epochs: int = 4, seed: int = 0,
+def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
                             out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None) -> dict:
     from cnav_sapien.pretrain_frames import render_pretrain_frames
 
     t0 = time.perf_counter()
+    data = None
     if frames_cache is not None and Path(frames_cache).exists():
         data = torch.load(frames_cache, weights_only=True)
-    else:
+        if set(data) < {*FRAME_KEYS, "house_seed"} or len(data["rgb"]) < frames:  # older label set or fewer frames
+            print(f"{frames_cache}: stale frames cache (other labels or fewer than {frames} frames); re-rendering")
+            data = None
+        else:
+            data = {k: v[:frames] for k, v in data.items()}
+    if data is None:
         data = render_pretrain_frames(preset, frames, seed=seed)
         if frames_cache is not None:
             Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)

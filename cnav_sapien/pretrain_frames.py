@@ -3,8 +3,9 @@
 Why: CLIP weights cannot be downloaded here, so the project pretrains small RGB and depth backbones itself,
 on houses whose seeds neither training nor evaluation use (`splits.HOUSE_SEED_RANGES["pretrain"]`).
 Frames come from noisy shortest-path walks (DART-style noise 0.3, so views are varied) toward goals of all
-21 categories; each frame is labelled with the goal-candidate categories visible in it (segmentation, at
-least `min_pixels`) and the distance to the nearest visible one (median depth of its pixels; NaN if none).
+21 categories; each frame is labelled, per goal-candidate category, with whether it is visible (segmentation,
+at least `min_pixels`), the distance to its nearest visible instance (median depth of that instance's pixels;
+NaN if none) and in which of `columns` vertical image bands it appears (bearing).
 """
 
 from __future__ import annotations
@@ -30,13 +31,19 @@ def pretrain_episodes(preset: str, per_category: int, seed: int = 0) -> list[Epi
     return sorted(episodes, key=lambda e: (e.house_seed, e.episode_id))
 
 
-def render_pretrain_frames(preset: str, frames: int, *, per_category: int = 3, every: int = 2,
-                           noise: float = 0.3, seed: int = 0, min_pixels: int = 80) -> dict[str, torch.Tensor]:
+def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None = None, every: int = 2,
+                           noise: float = 0.3, seed: int = 0, min_pixels: int = 80, columns: int = 4
+                           ) -> dict[str, torch.Tensor]:
     """`frames` labelled frames: {"rgb" uint8 [N,H,W,3], "depth" float16 [N,H,W,1], "visible" bool [N,21],
-    "distance" float32 [N], "house_seed" int64 [N]}."""
+    "distance" float32 [N,21] (NaN where not visible), "columns" bool [N,21,columns], "house_seed" int64 [N]}.
+    A category appears in a band when at least `min_pixels / columns` of its pixels lie there. Episodes (sorted
+    by house, so houses are built once per pass) number about `frames / 15` unless `per_category` is given, so
+    the frames come from every pretraining house."""
     from .assets import data_root
 
     p = get_preset(preset)
+    if per_category is None:
+        per_category = max(3, round(frames / (NUM_CATEGORIES * 20)))
     episodes = pretrain_episodes(preset, per_category, seed)
     path = data_root() / "pretrain" / f"{preset}_episodes.json"
     save_episodes(path, episodes)
@@ -44,7 +51,7 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int = 3, e
                    expert_observation=True, library=p.library)
     base = env.unwrapped
     rng = np.random.default_rng(seed)
-    out = {k: [] for k in ("rgb", "depth", "visible", "distance", "house_seed")}
+    out = {k: [] for k in ("rgb", "depth", "visible", "distance", "columns", "house_seed")}
     bar = tqdm(total=frames, desc="pretrain frames")
     index = 0
     while len(out["rgb"]) < frames:
@@ -52,17 +59,20 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int = 3, e
         index += 1
         for t in range(NAV.max_episode_steps):
             if t % every == 0:
-                visible = np.zeros(NUM_CATEGORIES, dtype=bool)
-                nearest = math.inf
-                for obj_id, (_, depth) in base.visible_objects(min_pixels).items():
+                nearest = np.full(NUM_CATEGORIES, math.inf, dtype=np.float32)
+                bands = np.zeros((NUM_CATEGORIES, columns), dtype=bool)
+                for obj_id, (_, depth, per_band) in base.visible_object_columns(min_pixels, columns).items():
                     obj = base.house.spec.objects[obj_id]
                     if obj.is_goal_candidate:
-                        visible[CATEGORY_IDS[obj.category]] = True
-                        nearest = min(nearest, depth)
+                        c = CATEGORY_IDS[obj.category]
+                        nearest[c] = min(nearest[c], depth)
+                        bands[c] |= per_band >= min_pixels / columns
+                visible = np.isfinite(nearest)
                 out["rgb"].append(obs["rgb"][0].numpy().copy())
                 out["depth"].append(obs["depth"][0].numpy().astype(np.float16))
                 out["visible"].append(visible)
-                out["distance"].append(nearest if math.isfinite(nearest) else math.nan)
+                out["distance"].append(np.where(visible, nearest, np.nan).astype(np.float32))
+                out["columns"].append(bands)
                 out["house_seed"].append(base.episode.house_seed)
                 bar.update(1)
                 if len(out["rgb"]) >= frames:
@@ -78,6 +88,7 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int = 3, e
     return {
         "rgb": torch.from_numpy(np.stack(out["rgb"])), "depth": torch.from_numpy(np.stack(out["depth"])),
         "visible": torch.from_numpy(np.stack(out["visible"])),
-        "distance": torch.tensor(out["distance"], dtype=torch.float32),
+        "distance": torch.from_numpy(np.stack(out["distance"])),
+        "columns": torch.from_numpy(np.stack(out["columns"])),
         "house_seed": torch.tensor(out["house_seed"], dtype=torch.int64),
     }

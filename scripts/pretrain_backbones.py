@@ -1,6 +1,6 @@
 """Pretrain the default RGB and depth backbones on frames of pretraining houses; write assets/backbones/.
 
-    python scripts/pretrain_backbones.py --preset small --frames 4000 --epochs 4
+    python scripts/pretrain_backbones.py --preset small --frames 14000 --epochs 8
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from cnav_sapien.cli import run_cli
 class Args:
     preset: str = "small"
     """preset whose pretraining houses (seed range 2000000..) provide the frames"""
-    frames: int = 4000
+    frames: int = 14000
     """labelled frames to render"""
-    epochs: int = 4
+    epochs: int = 8
     """pretraining epochs"""
     seed: int = 0
     """seed of the frame sampling and of the training"""
@@ -28,10 +28,16 @@ class Args:
     """where weights.pt and manifest.json go"""
     frames_cache: Path | None = Path("data/pretrain/frames.pt")
     """rendered frames are kept here and reused when present"""
+    threads: int = 1
+    """torch threads (1 stays fast when another job holds the second core)"""
 
 
 def main(args: Args) -> None:
+    import torch
+
     from agents.pretrain import build_default_backbones
+
+    torch.set_num_threads(args.threads)
 
     summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache)
     print(json.dumps({k: v for k, v in summary.items() if k != "visible_rate"}, indent=1))

@@ -42,21 +42,26 @@ def one_thread():
 
 
 class SquaresDataset(Dataset):
-    """Frames with a coloured square per visible category (colour = category) and a depth plane."""
+    """Frames with a coloured square per visible category (colour = category) and a depth plane; labels as
+    `render_pretrain_frames` gives them (visible, per-category distance, image band of each square)."""
 
-    def __init__(self, n: int, seed: int = 0):
+    def __init__(self, n: int, seed: int = 0, bands: int = 4):
         g = torch.Generator().manual_seed(seed)
         self.items = []
         for _ in range(n):
             rgb = torch.zeros(32, 32, 3, dtype=torch.uint8)
             visible = torch.zeros(NUM_CATEGORIES)
+            columns = torch.zeros(NUM_CATEGORIES, bands)
+            distance = torch.full((NUM_CATEGORIES,), float("nan"))
+            plane = float(torch.rand(1, generator=g) * 5 + 0.5)
             for c in torch.randperm(4, generator=g)[: int(torch.randint(1, 3, (1,), generator=g))].tolist():
                 y, x = torch.randint(0, 24, (2,), generator=g).tolist()
                 rgb[y:y + 8, x:x + 8] = torch.tensor([60 * (c + 1), 255 - 60 * c, 40 * c], dtype=torch.uint8)
                 visible[c] = 1
-            distance = float(torch.rand(1, generator=g) * 5 + 0.5)
-            depth = torch.full((32, 32, 1), distance)
-            self.items.append((rgb, depth, visible, distance if visible[0] else float("nan")))
+                distance[c] = plane
+                columns[c, x * bands // 32] = columns[c, (x + 7) * bands // 32] = 1
+            depth = torch.full((32, 32, 1), plane)
+            self.items.append((rgb, depth, visible, distance, columns))
 
     def __len__(self) -> int:
         return len(self.items)
@@ -84,6 +89,7 @@ def test_pretrain_save_load_and_hash_check(tmp_path):
     bb, summary = pretrain_backbones(frames, config=SMALL, epochs=12, batch_size=32, seed=0,
                                      data_seeds=[2_000_000, 2_000_001], out_dir=tmp_path, progress=False)
     assert summary["final"]["visible_bce"] < first["final"]["visible_bce"]
+    assert summary["final"]["columns_bce"] < first["final"]["columns_bce"] and summary["columns"] == 4
     assert summary["final"]["loss"] < first["final"]["loss"]
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["data_seeds"] == [2_000_000, 2_000_001] and manifest["config"]["rgb_dim"] == 32

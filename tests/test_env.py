@@ -176,3 +176,20 @@ def test_record_episode_writes_video(tmp_path):
     assert list(tmp_path.glob("*.mp4"))
     assert list(tmp_path.glob("*.h5"))
     np.testing.assert_equal(len(list(tmp_path.glob("*.json"))) >= 1, True)
+
+
+def test_visible_object_columns_locate_the_goal(corridor_env):
+    """The toilet at the corridor's far end is in view, in the middle bands, when facing it, and not behind."""
+    env, _ = corridor_env
+    env.reset(options={"episode_index": 0})
+    base = env.unwrapped
+    toilets = [o.object_id for o in base.house.spec.objects if o.category == "toilet"]
+    seen = base.visible_object_columns(min_pixels=5, columns=4)
+    assert toilets and toilets[0] in seen
+    pixels, depth, bands = seen[toilets[0]]
+    assert bands.shape == (4,) and int(bands.sum()) == pixels
+    assert bands[1] + bands[2] > bands[0] + bands[3]  # straight ahead: mostly in the centre half
+    assert 3.0 < depth < 6.5
+    assert {k: v for k, v in base.visible_objects(5).items()} == {k: (n, d) for k, (n, d, _) in seen.items()}
+    env.reset(options={"episode_index": 1})  # facing away
+    assert toilets[0] not in env.unwrapped.visible_object_columns(min_pixels=5, columns=4)

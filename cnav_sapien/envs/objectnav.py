@@ -366,15 +366,27 @@ class CNavObjectNavEnv(BaseEnv):
 
     def visible_objects(self, min_pixels: int = 20) -> dict[int, tuple[int, float]]:
         """Objects in the last rendered frame: {object_id: (pixels, median depth m)} (segmentation labels)."""
+        return {k: (n, d) for k, (n, d, _) in self.visible_object_columns(min_pixels, 1).items()}
+
+    def visible_object_columns(self, min_pixels: int = 20, columns: int = 4
+                               ) -> dict[int, tuple[int, float, np.ndarray]]:
+        """Objects in the last rendered frame: {object_id: (pixels, median depth m, pixels per image column
+        band [columns])}; the bands split the image width into `columns` equal vertical strips, left to right.
+
+        Why the bands: labels of *where* an object is in view (left / ahead / right) teach pretrained
+        backbones the bearing a navigation policy needs, not only the presence.
+        """
         camera = self._sensors["head"].camera._render_cameras[0]
         picture = camera.get_picture("PositionSegmentation")
         seg, depth = picture[..., 3], -picture[..., 2].astype(np.float32) / 1000.0
+        band = np.minimum(np.arange(seg.shape[1]) * columns // seg.shape[1], columns - 1)
         out = {}
         for obj, actor in zip(self.house.spec.objects, self.house_actors["objects"], strict=True):
             mask = seg == int(actor.per_scene_id[0])
             n = int(mask.sum())
             if n >= min_pixels:
-                out[obj.object_id] = (n, float(np.median(depth[mask])))
+                per_band = np.bincount(band, weights=mask.sum(axis=0), minlength=columns).astype(np.int64)
+                out[obj.object_id] = (n, float(np.median(depth[mask])), per_band)
         return out
 
     # ---------------------------------------------------------------- helpers for the expert and tools

@@ -1,0 +1,30 @@
+"""`train_single_stage` end to end on the tiny preset: a trained policy beats the random-action baseline.
+
+Tiny houses, 24 demonstrations and a few hundred BC steps do not make a navigator, but they must make a
+policy that gets closer to the goal than random actions on the same unseen-house episodes (SoftSPL), and
+that succeeds at least as often; a broken encoder, loss or rollout fails this.
+"""
+
+from __future__ import annotations
+
+import json
+
+from continual.runner import SingleStageConfig, train_single_stage
+
+
+def test_tiny_train_and_eval_beats_random(tmp_path):
+    cfg = SingleStageConfig(arch="rnn", preset="tiny", out=str(tmp_path), epochs=100,
+                            max_train_steps=300)
+    summary = train_single_stage(cfg, progress=False)
+    rows = summary["results"]
+    trained, random, forward = rows["rnn"], rows["random"], rows["forward"]
+
+    def mean(row: dict, key: str) -> float:
+        return sum(float(e[key]) for e in row["episodes"]) / len(row["episodes"])
+
+    scores = {name: (mean(r, "success"), mean(r, "soft_spl")) for name, r in rows.items()}
+    assert len(trained["episodes"]) == len(random["episodes"]) == len(forward["episodes"]) == 9, scores
+    assert scores["rnn"][1] > 2 * scores["random"][1] + 0.02, scores  # SoftSPL: closer to the goal (0.19 vs 0.02)
+    assert scores["rnn"][0] >= scores["random"][0], scores  # and succeeds at least as often
+    saved = json.loads((tmp_path / "single__rnn__hm3d__stage1__tiny__0" / "summary.json").read_text())
+    assert saved["train_steps"] == 300 and set(saved["results"]) == {"rnn", "random", "forward"}
