@@ -70,23 +70,31 @@ class SmallBackboneConfig:
     rgb_dim: int = 512
     depth_channels: tuple[int, ...] = (16, 32, 64, 128)
     depth_dim: int = 128
-    stem_stride: int = 4  # patchify stem: kernel = stride = 4, then one stride-2 stage per channel after the first
-    pool_grid: tuple[int, int] = (2, 4)  # rows x columns the last feature map is pooled to before the output layer
+    stem_stride: int = 4
+    """patchify stem (kernel = stride) then one stride-2 stage per channel after the first; 0: no stem, every
+    stage strided (the layout of the first shipped weights)"""
+    pool_grid: tuple[int, int] = (2, 4)
+    """rows x columns the last feature map is pooled to before the output layer"""
 
     @classmethod
     def from_dict(cls, d: dict) -> SmallBackboneConfig:
+        """A manifest's config; one written before `stem_stride` / `pool_grid` existed is the old layout."""
+        d = {"stem_stride": 0, "pool_grid": (1, 1), **d}
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def _conv_stack(in_ch: int, channels: Sequence[int], stem_stride: int, pool_grid: Sequence[int]) -> nn.Sequential:
     """Patchify stem (stride `stem_stride`) to channels[0], then per channel a (strided) 3x3 conv and a 3x3 conv;
     pooled to `pool_grid` and flattened: [N, channels[-1] * rows * cols]."""
-    layers: list[nn.Module] = [nn.Conv2d(in_ch, channels[0], stem_stride, stride=stem_stride, bias=False),
-                               nn.GroupNorm(8, channels[0]), nn.ReLU(inplace=True)]
-    in_ch = channels[0]
+    layers: list[nn.Module] = []
+    if stem_stride:
+        layers += [nn.Conv2d(in_ch, channels[0], stem_stride, stride=stem_stride, bias=False),
+                   nn.GroupNorm(8, channels[0]), nn.ReLU(inplace=True)]
+        in_ch = channels[0]
     for i, ch in enumerate(channels):
         layers += [
-            nn.Conv2d(in_ch, ch, 3, stride=1 if i == 0 else 2, padding=1, bias=False), nn.GroupNorm(8, ch),
+            nn.Conv2d(in_ch, ch, 3, stride=1 if i == 0 and stem_stride else 2, padding=1, bias=False),
+            nn.GroupNorm(8, ch),
             nn.ReLU(inplace=True),
             nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.GroupNorm(8, ch), nn.ReLU(inplace=True),
         ]
@@ -291,18 +299,71 @@ def _collate_frames(items: list) -> tuple[torch.Tensor, ...]:
             torch.stack([torch.as_tensor(x) for x in columns]).float())
 
 
+def augment_frames(rgb: torch.Tensor, depth: torch.Tensor, columns: torch.Tensor, generator: torch.Generator
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random mirror (RGB, depth and the band labels together) and colour jitter (per-image gain, bias and a
+    channel mix) of a batch: rgb uint8 [N,H,W,3], depth [N,H,W,1], columns [N,C,bands].
+
+    Why: evaluation houses hold furniture *models* never seen in training (the instance split), so the RGB
+    backbone must key on shape and layout rather than the exact colours of a few models.
+    """
+    n = rgb.shape[0]
+    flip = torch.rand(n, generator=generator) < 0.5
+    rgb, depth, columns = rgb.clone(), depth.clone(), columns.clone()
+    rgb[flip] = rgb[flip].flip(2)
+    depth[flip] = depth[flip].flip(2)
+    columns[flip] = columns[flip].flip(-1)
+    x = rgb.float()
+    gain = 1.0 + 0.4 * (torch.rand(n, 1, 1, 1, generator=generator) - 0.5)
+    bias = 40.0 * (torch.rand(n, 1, 1, 1, generator=generator) - 0.5)
+    mix = torch.eye(3) + 0.3 * (torch.rand(n, 3, 3, generator=generator) - 0.5)
+    x = torch.einsum("nhwc,ndc->nhwd", x, mix) * gain + bias
+    return x.clamp(0, 255).to(torch.uint8), depth, columns
+
+
+@torch.no_grad()
+def evaluate_pretraining(backbones: FrozenBackbones, objective: BackbonePretrainObjective, frames_dataset: Dataset,
+                         batch_size: int = 128) -> dict[str, float]:
+    """The objective's terms on `frames_dataset` (e.g. held-out houses) and the accuracy of "visible" on frames
+    where at least one category is visible (threshold 0.5), averaged over frames."""
+    loader = DataLoader(frames_dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate_frames)
+    was = backbones.training, objective.training
+    backbones.eval()
+    objective.eval()
+    sums: dict[str, float] = {}
+    frames, correct, positives = 0, 0.0, 0
+    for rgb, depth, visible, distance, columns in loader:
+        rgb_feat, depth_feat = backbones(rgb, depth)
+        _, logs = objective(rgb_feat, depth_feat, visible, distance, columns)
+        for k, v in logs.items():
+            sums[k] = sums.get(k, 0.0) + v * len(rgb)
+        frames += len(rgb)
+        joint = torch.cat([F.relu(rgb_feat), F.relu(depth_feat)], dim=-1)
+        pred = objective.visible(joint) > 0
+        has = visible.bool().any(-1)
+        correct += float((pred == visible.bool()).all(-1)[has].sum())
+        positives += int(has.sum())
+    backbones.train(was[0])
+    objective.train(was[1])
+    out = {f"val_{k}": round(v / max(1, frames), 4) for k, v in sums.items()}
+    out["val_exact_visible_rate"] = round(correct / max(1, positives), 4)
+    out["val_frames"] = frames
+    return out
+
+
 def pretrain_backbones(
     frames_dataset: Dataset, *, config: SmallBackboneConfig = SmallBackboneConfig(), epochs: int = 10,
     batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 1e-4, seed: int = 0,
     data_seeds: Sequence[int] = (), out_dir: str | Path | None = None, device: str | torch.device = "cpu",
-    progress: bool = True,
+    progress: bool = True, augment: bool = False, val_dataset: Dataset | None = None,
 ) -> tuple[FrozenBackbones, dict]:
     """Pretrain the small backbones on `frames_dataset` and (with `out_dir`) save weights + manifest there.
 
     `frames_dataset[i]` is `(rgb uint8 [H,W,3], depth metres [H,W,1], visible multi-hot [NUM_CATEGORIES],
     distance [NUM_CATEGORIES] (NaN where not visible), columns multi-hot [NUM_CATEGORIES, bands])` or a dict
     with the keys of `FRAME_KEYS`. Returns the backbones and the training summary (the manifest's ``pretrain``
-    entry). Cosine learning-rate decay, AdamW.
+    entry). Cosine learning-rate decay, AdamW; `augment`: `augment_frames` on every batch; `val_dataset`
+    (frames of houses not trained on): `evaluate_pretraining` on it after training, in the summary.
     """
     torch.manual_seed(seed)
     backbones = small_backbones(config).to(device)
@@ -312,6 +373,7 @@ def pretrain_backbones(
     optim = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
     loader = DataLoader(frames_dataset, batch_size=batch_size, shuffle=True, drop_last=len(frames_dataset) > batch_size,
                         collate_fn=_collate_frames, generator=torch.Generator().manual_seed(seed))
+    aug_generator = torch.Generator().manual_seed(seed + 1)
     total = max(1, epochs * len(loader))
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
     backbones.train()
@@ -319,6 +381,8 @@ def pretrain_backbones(
     bar = tqdm(total=total, desc="pretrain backbones", disable=not progress)
     for _ in range(epochs):
         for rgb, depth, visible, distance, columns in loader:
+            if augment:
+                rgb, depth, columns = augment_frames(rgb, depth, columns, aug_generator)
             rgb_feat, depth_feat = backbones(rgb.to(device), depth.to(device))
             loss, logs = objective(rgb_feat, depth_feat, visible.to(device), distance.to(device), columns.to(device))
             optim.zero_grad(set_to_none=True)
@@ -331,7 +395,10 @@ def pretrain_backbones(
     bar.close()
     backbones.eval().requires_grad_(False)
     summary = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "frames": len(frames_dataset),
-               "steps": total, "final": logs, "columns": bands}
+               "steps": total, "final": logs, "columns": bands, "augment": augment}
+    if val_dataset is not None and len(val_dataset):
+        summary["validation"] = evaluate_pretraining(backbones.cpu(), objective.cpu(), val_dataset)
+        backbones.to(device)
     if out_dir is not None:
         save_backbones(out_dir, backbones, data_seeds=data_seeds, pretrain=summary)
     return backbones, summary

@@ -64,12 +64,16 @@ class MultimodalEncoder(nn.Module):
             "learned" (an embedding table per category) or None (no goal part: the LLM's prompt has it).
         goal_table: [NUM_CATEGORIES, 384] name embeddings (`agents.goal_text.load_goal_embeddings()`).
         bev_dim: size of the map encoding (0: no map part); bev_channels / bev_size: the map's shape.
+        feature_dropout: dropout on the cached backbone features before their projections, in training only.
+            Why: a few hundred demonstrations let the decoder memorise house-specific feature patterns; dropping
+            feature entries pushes it toward the redundant, semantic ones that carry over to unseen houses.
     """
 
     def __init__(self, *, rgb_dim: int, depth_dim: int, proj_dims: Sequence[int] = PAPER.proj_dims,
                  goal: str | None = "text", goal_table: torch.Tensor | None = None, bev_dim: int = 0,
-                 bev_channels: int = len(BEV_CHANNELS), bev_size: int = 32):
+                 bev_channels: int = len(BEV_CHANNELS), bev_size: int = 32, feature_dropout: float = 0.0):
         super().__init__()
+        self.feature_dropout = nn.Dropout(feature_dropout)
         if goal is not None and goal not in GOAL_KINDS:
             raise ValueError(f"unknown goal embedding {goal!r} (expected one of: {', '.join(GOAL_KINDS)})")
         expected = 4 if goal is None else 5
@@ -101,7 +105,8 @@ class MultimodalEncoder(nn.Module):
         lead = rgb.shape[:-1]
         compass = obs["compass"].reshape(*lead, -1)[..., :1].float()
         pose = torch.cat([obs["gps"].float(), torch.sin(compass), torch.cos(compass)], dim=-1)
-        parts = [self.rgb(rgb.float()), self.depth(obs["depth_feat"].float()), self.pose(pose),
+        parts = [self.rgb(self.feature_dropout(rgb.float())),
+                 self.depth(self.feature_dropout(obs["depth_feat"].float())), self.pose(pose),
                  self.prev_action(obs["prev_action"].reshape(lead).long())]
         if self.goal_kind == "text":
             parts.append(self.goal(self.goal_table[obs["objectgoal"].reshape(lead).long()]))

@@ -52,6 +52,8 @@ class PolicyConfig:
     num_heads: int = 8
     ff_dim: int = 1024
     dropout: float = PAPER.transformer_dropout
+    feature_dropout: float = 0.0
+    """dropout on the cached rgb / depth features inside the encoder (training only; 0: the paper's encoder)"""
     positions: str = "learned"
     """'learned' or 'sinusoidal' step positions"""
     max_len: int = 512

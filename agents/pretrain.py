@@ -35,8 +35,20 @@ class FrameDataset(Dataset):
         return f["rgb"][i], f["depth"][i].float(), f["visible"][i], f["distance"][i], f["columns"][i]
 
 
+def split_by_house(data: dict[str, torch.Tensor], val_houses: int) -> tuple[dict, dict]:
+    """(train, validation) frames: the last `val_houses` house seeds are held out for validation."""
+    seeds = sorted({int(s) for s in data["house_seed"]})
+    if not 0 <= val_houses < len(seeds):
+        raise ValueError(f"val_houses must be in [0, {len(seeds) - 1}] for {len(seeds)} houses, got {val_houses}")
+    held = torch.isin(data["house_seed"], torch.tensor(seeds[len(seeds) - val_houses:], dtype=torch.int64))
+    return {k: v[~held] for k, v in data.items()}, {k: v[held] for k, v in data.items()}
+
+
 def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
-                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None) -> dict:
+                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
+                            augment: bool = True, val_houses: int = 3) -> dict:
+    """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
+    `val_houses` houses, validate on those, save to `out_dir`; returns the summary."""
     from cnav_sapien.pretrain_frames import render_pretrain_frames
 
     t0 = time.perf_counter()
@@ -54,12 +66,15 @@ def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: 
             Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)
             torch.save(data, frames_cache)
     render_s = time.perf_counter() - t0
-    seeds = sorted({int(s) for s in data["house_seed"]})
-    _, summary = pretrain_backbones(FrameDataset(data), config=SmallBackboneConfig(), epochs=epochs, seed=seed,
-                                    data_seeds=seeds, out_dir=out_dir)
+    train, val = split_by_house(data, val_houses)
+    seeds = sorted({int(s) for s in train["house_seed"]})
+    _, summary = pretrain_backbones(FrameDataset(train), config=SmallBackboneConfig(), epochs=epochs, seed=seed,
+                                    data_seeds=seeds, out_dir=out_dir, augment=augment,
+                                    val_dataset=FrameDataset(val) if val_houses else None)
     train_s = time.perf_counter() - t0 - render_s
     summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(train_s, 1),
-                    "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset})
+                    "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset,
+                    "val_house_seeds": sorted({int(s) for s in val["house_seed"]})})
     return summary
 
 

@@ -36,14 +36,14 @@ def make_encoder(arch: str, config: PolicyConfig) -> MultimodalEncoder:
     check_arch(arch)
     if arch == "llm":
         return MultimodalEncoder(rgb_dim=config.rgb_dim, depth_dim=config.depth_dim,
-                                 proj_dims=PAPER.proj_dims_llm, goal=None)
+                                 proj_dims=PAPER.proj_dims_llm, goal=None, feature_dropout=config.feature_dropout)
     table = None
     if config.goal_embedding == "text":
         table = load_goal_embeddings(Path(config.goal_embeddings_path or GOAL_EMBEDDINGS_PATH))
     return MultimodalEncoder(
         rgb_dim=config.rgb_dim, depth_dim=config.depth_dim, proj_dims=PAPER.proj_dims,
         goal=config.goal_embedding, goal_table=table, bev_dim=config.bev_dim if arch == "bev" else 0,
-        bev_channels=config.bev_channels, bev_size=config.bev_size,
+        bev_channels=config.bev_channels, bev_size=config.bev_size, feature_dropout=config.feature_dropout,
     )
 
 

@@ -28,6 +28,10 @@ class Args:
     """where weights.pt and manifest.json go"""
     frames_cache: Path | None = Path("data/pretrain/frames.pt")
     """rendered frames are kept here and reused when present"""
+    augment: bool = True
+    """random mirror (labels mirrored too) and colour jitter of every training batch"""
+    val_houses: int = 3
+    """pretraining houses held out (the last seeds) to report validation losses"""
     threads: int = 1
     """torch threads (1 stays fast when another job holds the second core)"""
 
@@ -39,7 +43,8 @@ def main(args: Args) -> None:
 
     torch.set_num_threads(args.threads)
 
-    summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache)
+    summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache,
+                                      augment=args.augment, val_houses=args.val_houses)
     print(json.dumps({k: v for k, v in summary.items() if k != "visible_rate"}, indent=1))
 
 

@@ -48,6 +48,8 @@ class Args:
     """evaluate at most this many episodes per category (default: all of the preset's)"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
+    feature_dropout: float = 0.0
+    """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
 
 
 def main(args: Args) -> None:
@@ -58,7 +60,8 @@ def main(args: Args) -> None:
                     preset=args.preset, stage_order=args.stage_order, seed=args.seed, out=args.out,
                     run_name=args.run_name, epochs=args.epochs, max_train_steps=args.max_train_steps,
                     batch_size=args.batch_size, collect_workers=args.collect_workers, eval_workers=args.eval_workers,
-                    eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones)
+                    eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
+                    policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)
     print(format_results_table(results))
 

@@ -42,6 +42,8 @@ class Args:
     """also evaluate the random and forward-until-blocked baselines"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
+    feature_dropout: float = 0.0
+    """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
 
 
 def main(args: Args) -> None:
@@ -53,7 +55,8 @@ def main(args: Args) -> None:
         epochs=args.epochs, max_train_steps=args.max_train_steps, batch_size=args.batch_size,
         collect_workers=args.collect_workers, eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
-        backbones=args.backbones))
+        backbones=args.backbones,
+        policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
     print(format_single_stage_table(summary))
 
 

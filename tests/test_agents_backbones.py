@@ -217,3 +217,38 @@ def test_save_refuses_open_clip_kind(tmp_path):
     bb.kind = "open_clip"
     with pytest.raises(BackboneError, match="only small backbones are saved"):
         save_backbones(tmp_path, bb)
+
+
+def test_augment_mirrors_labels_with_the_image():
+    from agents.backbones import augment_frames
+
+    rgb = torch.zeros(64, 8, 8, 3, dtype=torch.uint8)
+    rgb[:, :, :2] = 200  # a bright strip on the left
+    depth = torch.arange(8.0).view(1, 1, 8, 1).expand(64, 8, 8, 1).clone()
+    columns = torch.zeros(64, NUM_CATEGORIES, 4)
+    columns[:, 0, 0] = 1  # category 0 in the leftmost band
+    out_rgb, out_depth, out_columns = augment_frames(rgb, depth, columns, torch.Generator().manual_seed(0))
+    flipped = out_columns[:, 0, 3] == 1
+    assert 0 < int(flipped.sum()) < 64 and torch.all(out_columns[:, 0].sum(-1) == 1)
+    assert torch.all(out_depth[flipped, 0, 0, 0] == 7) and torch.all(out_depth[~flipped, 0, 0, 0] == 0)
+    left, right = out_rgb[..., :2, :].float().mean((1, 2, 3)), out_rgb[..., -2:, :].float().mean((1, 2, 3))
+    assert torch.all((right > left) == flipped)  # the strip moved with the labels
+    assert out_rgb.dtype == torch.uint8 and not torch.equal(out_rgb[~flipped], rgb[~flipped])  # colours jittered
+
+
+def test_pretrain_reports_held_out_validation():
+    _, summary = pretrain_backbones(SquaresDataset(64), config=SMALL, epochs=2, batch_size=32, seed=0,
+                                    progress=False, augment=True, val_dataset=SquaresDataset(32, seed=1))
+    val = summary["validation"]
+    assert val["val_frames"] == 32 and summary["augment"] is True
+    assert {"val_loss", "val_visible_bce", "val_columns_bce", "val_exact_visible_rate"} <= set(val)
+    assert 0.0 <= val["val_exact_visible_rate"] <= 1.0 and val["val_loss"] > 0
+
+
+def test_manifest_without_layout_fields_is_the_first_layout():
+    legacy = {"image_size": 32, "rgb_channels": [8, 16], "rgb_dim": 16, "depth_channels": [8], "depth_dim": 8}
+    config = SmallBackboneConfig.from_dict(legacy)
+    assert config.stem_stride == 0 and config.pool_grid == (1, 1)
+    bb = small_backbones(config)
+    rgb_feat, depth_feat = bb.encode_frames(torch.zeros(1, 32, 32, 3, dtype=torch.uint8), torch.ones(1, 32, 32, 1))
+    assert rgb_feat.shape == (1, 16) and depth_feat.shape == (1, 8)
