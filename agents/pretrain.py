@@ -46,7 +46,7 @@ def split_by_house(data: dict[str, torch.Tensor], val_houses: int) -> tuple[dict
 
 def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
                             out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
-                            augment: bool = True, val_houses: int = 3) -> dict:
+                            augment: bool = False, val_houses: int = 0) -> dict:
     """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
     `val_houses` houses, validate on those, save to `out_dir`; returns the summary."""
     from cnav_sapien.pretrain_frames import render_pretrain_frames

@@ -28,10 +28,10 @@ class Args:
     """where weights.pt and manifest.json go"""
     frames_cache: Path | None = Path("data/pretrain/frames.pt")
     """rendered frames are kept here and reused when present"""
-    augment: bool = True
-    """random mirror (labels mirrored too) and colour jitter of every training batch"""
-    val_houses: int = 3
-    """pretraining houses held out (the last seeds) to report validation losses"""
+    augment: bool = False
+    """random mirror (labels mirrored too) and colour jitter of every training batch (the shipped weights: off)"""
+    val_houses: int = 0
+    """pretraining houses held out (the last seeds) to report validation losses (the shipped weights: 0)"""
     threads: int = 1
     """torch threads (1 stays fast when another job holds the second core)"""
 

@@ -22,8 +22,8 @@ from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, par
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = 32
-TINY_BACKBONES = SmallBackboneConfig(image_size=IMAGE, rgb_channels=(8, 8, 8, 8), rgb_dim=16,
-                                     depth_channels=(8, 8, 8, 8), depth_dim=8)
+TINY_BACKBONES = SmallBackboneConfig(image_size=IMAGE, rgb_channels=(8, 8, 8), rgb_dim=16,
+                                     depth_channels=(8, 8, 8), depth_dim=8)
 TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
                            rnn_hidden=32, bev_dim=16)
 
