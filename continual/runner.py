@@ -101,7 +101,10 @@ def _write_json(path: Path, data: dict) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
-def prepare_run_dir(cfg: RunConfig) -> Path:
+def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None) -> Path:
+    """The run folder; a new one gets `config.json` (identity, constants, backbone id), an existing one must
+    match it. `backbones_id` (`agents.feature_cache.backbone_id`) catches a resume after the default weights
+    changed, which the identity alone (``backbones: null``) cannot."""
     run_dir = Path(cfg.out) / cfg.name()
     config_path = run_dir / "config.json"
     if config_path.exists():
@@ -110,9 +113,13 @@ def prepare_run_dir(cfg: RunConfig) -> Path:
             diff = sorted(k for k in cfg.identity() if stored.get("identity", {}).get(k) != cfg.identity()[k])
             raise RunError(f"run folder {run_dir} belongs to another configuration (differs in: {', '.join(diff)}); "
                            "use another --out or --run-name")
+        if backbones_id is not None and stored.get("backbones_id") != backbones_id:
+            raise RunError(f"run folder {run_dir} was trained with backbones {stored.get('backbones_id')}, not "
+                           f"{backbones_id}; use another --out or --run-name")
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict()})
+        _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict(),
+                                  "backbones_id": backbones_id})
     return run_dir
 
 
@@ -171,10 +178,12 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
 
     cfg = validate(cfg)
     preset = get_preset(cfg.preset)
-    run_dir = prepare_run_dir(cfg)
+    from agents.feature_cache import backbone_id
+
     torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
-    backbones = load_backbones_for(cfg)
+    backbones = load_backbones_for(cfg)  # after the seed, as before: building the CNNs draws random numbers
+    run_dir = prepare_run_dir(cfg, backbone_id(backbones))
     config = PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides)
     policy = make_policy(cfg.arch, config)
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,

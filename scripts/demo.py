@@ -7,6 +7,8 @@ stage in unseen houses on all categories seen so far, and writes results.json an
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,13 +33,20 @@ class Args:
 
 def main(args: Args) -> None:
     from cnav_sapien.pictures import render_scene_pictures
-    from continual.runner import RunConfig, run_stages
+    from continual.runner import RunConfig, RunError, run_stages
     from continual.tables import format_results_table
 
     for name, path in render_scene_pictures(args.pictures_seed, args.out / "pictures").items():
         print(f"{name}: {path}")
     cfg = RunConfig(arch=args.arch, method=args.method, preset="tiny", seed=args.seed, out=str(args.out))
-    results = run_stages(cfg)
+    try:
+        results = run_stages(cfg)
+    except RunError as e:  # a demo folder of older code or weights: keep it aside, run afresh
+        run_dir = args.out / cfg.name()
+        kept = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+        print(f"{e}\nmoving it to {kept} and starting a fresh demo run")
+        run_dir.rename(kept)
+        results = run_stages(cfg)
     print(format_results_table(results))
     print(f"report: {args.out / cfg.name() / 'report.md'}")
 

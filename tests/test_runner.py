@@ -59,6 +59,21 @@ def test_resume_with_other_configuration_is_refused(finished_run):
         run_stages(other, progress=False)
 
 
+def test_resume_with_other_backbones_is_refused(finished_run):
+    """The identity says `backbones: null` (the default); the recorded backbone id catches changed weights."""
+    cfg, _, _ = finished_run
+    config_path = tmp_run_dir(cfg) / "config.json"
+    saved = config_path.read_text()
+    stored = json.loads(saved)
+    assert stored["backbones_id"].startswith("small-")
+    try:
+        config_path.write_text(json.dumps({**stored, "backbones_id": "small-000000000000"}))
+        with pytest.raises(RunError, match="was trained with backbones small-000000000000, not small-"):
+            run_stages(cfg, progress=False)
+    finally:
+        config_path.write_text(saved)
+
+
 @pytest.mark.parametrize("kw, message", [
     (dict(arch="rnnn"), "unknown arch 'rnnn'"),
     (dict(method="ewc"), "unknown method 'ewc'"),
