@@ -7,7 +7,9 @@ written to a temporary folder and renamed, so an interrupted build never leaves 
 
 Layout of a cache folder: `frames/` (a TensorDict memmap of all frames, trajectories back to back: the
 policy batch keys `rgb_feat`, `depth_feat`, `gps`, `compass`, `tilt`, `prev_action`, `objectgoal`,
-`action`, plus `traj_id`, `step`, `category`; `bev_map` [2, S, S] float16 when built with bev maps) and
+`action` (the BC target: the expert's action where the demos record it, so that DART-noise demonstrations
+teach the correction, not the injected random move; `prev_action` stays the action actually taken), plus
+`traj_id`, `step`, `category`; `bev_map` [2, S, S] float16 when built with bev maps) and
 `index.json` (per trajectory: start, length, traj_id, category; the backbone id; the source's manifest).
 """
 
@@ -58,6 +60,8 @@ def _trajectory_features(traj: TensorDict, backbones: FrozenBackbones, with_bev:
         if v.ndim > 1 and v.shape[-1] == 1 and key not in ("gps",):
             v = v[..., 0]
         out[key] = v.long() if key in ("prev_action", "objectgoal", "action", "step") else v.float()
+    if "expert_action" in traj.keys():
+        out["action"] = traj["expert_action"].reshape(n).long()
     out["compass"] = out["compass"][..., None]
     out["tilt"] = out["tilt"][..., None]
     out["category"] = out["objectgoal"].clone()

@@ -57,6 +57,7 @@ class RunConfig:
     batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
+    demo_noise: float = 0.0  # DART noise of demonstrations the run collects (must match already collected ones)
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
     eval_max_steps: int | None = None  # None: the preset's
@@ -137,10 +138,10 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     from cnav_sapien.demos import collect_stage, load_stage
 
     try:
-        demos = load_stage(cfg.split, cfg.preset, stage)
+        demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise)
     except FileNotFoundError:
-        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed)
-        demos = load_stage(cfg.split, cfg.preset, stage)
+        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, noise=cfg.demo_noise)
+        demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise)
     cache_dir = data_root() / "features" / cfg.split / cfg.preset / backbone_id(backbones) / f"stage_{stage}"
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
     cache = None
@@ -288,6 +289,7 @@ class SingleStageConfig:
     batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
+    demo_noise: float = 0.0
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None
     library: str | None = None
@@ -308,7 +310,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                        collect_workers=cfg.collect_workers, library=cfg.library, backbones=cfg.backbones)
+                        collect_workers=cfg.collect_workers, demo_noise=cfg.demo_noise, library=cfg.library,
+                        backbones=cfg.backbones)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)

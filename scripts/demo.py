@@ -8,7 +8,6 @@ stage in unseen houses on all categories seen so far, and writes results.json an
 from __future__ import annotations
 
 import time
-
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -50,6 +50,8 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
+    demo_noise: float = 0.0
+    """DART noise of the demonstrations collected when missing (collected ones must have the same)"""
 
 
 def main(args: Args) -> None:
@@ -59,7 +61,8 @@ def main(args: Args) -> None:
     cfg = RunConfig(arch=args.arch, method=args.method, ablations=args.ablation, split=args.split,
                     preset=args.preset, stage_order=args.stage_order, seed=args.seed, out=args.out,
                     run_name=args.run_name, epochs=args.epochs, max_train_steps=args.max_train_steps,
-                    batch_size=args.batch_size, collect_workers=args.collect_workers, eval_workers=args.eval_workers,
+                    batch_size=args.batch_size, collect_workers=args.collect_workers, demo_noise=args.demo_noise,
+                    eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)

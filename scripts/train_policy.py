@@ -44,6 +44,8 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
+    demo_noise: float = 0.0
+    """DART noise of the demonstrations collected when missing (collected ones must have the same)"""
 
 
 def main(args: Args) -> None:
@@ -53,7 +55,7 @@ def main(args: Args) -> None:
     summary = train_single_stage(SingleStageConfig(
         arch=args.arch, split=args.split, stage=args.stage, preset=args.preset, seed=args.seed, out=args.out,
         epochs=args.epochs, max_train_steps=args.max_train_steps, batch_size=args.batch_size,
-        collect_workers=args.collect_workers, eval_workers=args.eval_workers,
+        collect_workers=args.collect_workers, demo_noise=args.demo_noise, eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones,
         policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
