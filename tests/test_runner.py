@@ -34,6 +34,8 @@ def test_tiny_run_writes_valid_results(finished_run):
     assert results["stages"][3]["new_categories"] == ["sofa"]
     assert set(results["stages"][3]["per_category"]) == {"bed", "chair", "plant", "toilet", "tv_monitor", "sofa"}
     assert results["memory"]["buffer_bytes"] > 0 and results["memory"]["raw_replay_bytes"] > 0
+    assert all(0 <= s["soft_spl"] <= 100 for s in results["stages"])  # soft SPL kept beside SR / SPL
+    assert all("soft_spl" in c for c in results["stages"][3]["per_category"].values())
     assert (run_dir / "report.md").exists() and (run_dir / "sr_spl.png").exists()
 
 
