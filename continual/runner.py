@@ -220,9 +220,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress)
-        per_category = {c: {"sr": v["sr"], "spl": v["spl"], "soft_spl": v["soft_spl"], "episodes": v["episodes"]}
-                        for c, v in evaluation.per_category.items()}
-        result = StageResult.from_eval(stage, seen, new, per_category, train_seconds).to_json()
+        result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
         stage_dir.mkdir(parents=True, exist_ok=True)
