@@ -212,16 +212,18 @@ def resolve_stages(split: str, categories: Sequence[str] | None, stages: Sequenc
 
 
 def eval_episodes(split: str, preset: str, stages: Sequence[int], categories: Sequence[str], *,
-                  library: str | None = None, episodes_limit: int | None = None) -> list[Episode]:
+                  library: str | None = None, episodes_limit: int | None = None,
+                  house_range: str = "eval") -> list[Episode]:
     """Episodes of `categories` in the eval (unseen) houses of `stages`, in file order; with `episodes_limit`
-    the first that many of each category."""
+    the first that many of each category. `house_range="train"`: the demonstration episodes of the train
+    houses instead (a check of fitting, never a benchmark number)."""
     if episodes_limit is not None and episodes_limit < 1:
         raise EvaluationError(f"episodes_limit {episodes_limit} must be >= 1")
     wanted = set(categories)
     out: list[Episode] = []
     counts: dict[str, int] = {}
     for stage in stages:
-        for e in get_episodes(split, stage, "eval", preset, library=library):
+        for e in get_episodes(split, stage, house_range, preset, library=library):
             if e.goal_category not in wanted:
                 continue
             if episodes_limit is not None and counts.get(e.goal_category, 0) >= episodes_limit:
@@ -315,7 +317,7 @@ class EpisodeRunner:
 
     def __init__(self, policy: RolloutPolicy, backbones, *, episodes_path: str, image_size: int, preset: str,
                  split: str, library: str | None, batch_envs: int, max_steps: int,
-                 video_dir: str | None = None, topdown_dir: str | None = None):
+                 video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval"):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -330,7 +332,7 @@ class EpisodeRunner:
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
         params = list(policy.parameters()) if hasattr(policy, "parameters") else []
         self.device = params[0].device if params else torch.device("cpu")
-        self.envs = [gym.make(ENV_ID, split=split, preset=preset, house_range="eval", episodes_path=episodes_path,
+        self.envs = [gym.make(ENV_ID, split=split, preset=preset, house_range=house_range, episodes_path=episodes_path,
                               image_size=image_size, library=library, expert_observation=self.needs_expert,
                               max_episode_steps=max_steps) for _ in range(batch_envs)]
 
@@ -559,6 +561,7 @@ def evaluate_policy(
     stages: Sequence[int] | None = None, workers: int = 1, max_steps: int = NAV.max_episode_steps, seed: int = 0,
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
+    house_range: str = "eval",
 ) -> EvalResult:
     """Roll `policy` out greedily on the eval-house episodes of `categories` and return the metrics.
 
@@ -574,6 +577,8 @@ def evaluate_policy(
         video_dir / topdown_dir: write `<episode_id>.mp4` (RGB | depth) / `<episode_id>.png` (path) there.
         episodes_limit: at most this many episodes per category (the first in file order).
         image_size: camera resolution (None: the preset's); batch_envs: episodes run in lockstep per process.
+        house_range: "eval" (unseen houses: every reported number) or "train" (the demonstration episodes of
+            the train houses: how well the policy fits its own data, to tell fitting from generalisation).
     """
     from tqdm import tqdm
 
@@ -586,7 +591,10 @@ def evaluate_policy(
     p = get_preset(preset)
     image_size = int(image_size or p.image_size)
     _check_compatible(policy, backbones, max_steps)
-    episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit)
+    if house_range not in ("eval", "train"):
+        raise EvaluationError(f"house_range must be 'eval' or 'train', got {house_range!r}")
+    episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
+                             house_range=house_range)
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]
     groups = [list(range(i, min(i + batch_envs, len(episodes)))) for i in range(0, len(episodes), batch_envs)]
     tmp = Path(tempfile.mkdtemp(prefix="cnav-eval-"))
@@ -595,7 +603,7 @@ def evaluate_policy(
     runner_kwargs = dict(episodes_path=str(episodes_file), image_size=image_size, preset=preset, split=split,
                          library=library, batch_envs=min(batch_envs, len(episodes)), max_steps=max_steps,
                          video_dir=None if video_dir is None else str(video_dir),
-                         topdown_dir=None if topdown_dir is None else str(topdown_dir))
+                         topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()

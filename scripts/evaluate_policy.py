@@ -41,6 +41,8 @@ class Args:
     """actions per episode at most"""
     episodes_limit: int | None = None
     """at most this many episodes per category"""
+    house_range: str = "eval"
+    """eval (unseen houses: the benchmark) or train (the demonstration episodes: a check of fitting)"""
     image_size: int | None = None
     """camera resolution (default: the preset's)"""
     library: str | None = None
@@ -72,7 +74,8 @@ def main(args: Args) -> None:
         checkpoint=args.checkpoint, baseline=args.baseline, arch=args.arch, backbones_dir=args.backbones,
         baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
-        episodes_limit=args.episodes_limit, image_size=args.image_size, library=args.library, seed=args.seed,
+        episodes_limit=args.episodes_limit, house_range=args.house_range, image_size=args.image_size,
+        library=args.library, seed=args.seed,
         video_dir=args.video_dir, topdown_dir=args.topdown_dir, progress=args.progress and not args.json)
     print(json.dumps(result.to_json()) if args.json else format_table(result))
 

@@ -97,6 +97,20 @@ def test_baselines_run_and_do_not_depend_on_batching():
     assert any(e.path_length > 0 for e in forward.episodes)
 
 
+def test_train_house_range_plays_the_demonstration_episodes():
+    """house_range="train" plays the train houses' episodes (a fitting check); anything else is refused."""
+    from cnav_sapien.episodes import get_episodes
+
+    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=5, image_size=IMAGE,
+                  progress=False, episodes_limit=2)
+    result = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="train", **kwargs)
+    train = [e for e in get_episodes("hm3d", 1, "train", "tiny") if e.goal_category == "chair"][:2]
+    assert [r.episode_id for r in result.episodes] == [e.episode_id for e in train]
+    assert all(r.house_seed < 100_000 for r in result.episodes)  # the train seed range
+    with pytest.raises(EvaluationError, match="house_range must be 'eval' or 'train'"):
+        evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="pretrain", **kwargs)
+
+
 def test_forward_until_blocked_turns_when_blocked():
     policy = ForwardUntilBlockedPolicy(seed=0, max_turns=3, stop_after=4)
     state = policy.initial_state(1)
