@@ -125,6 +125,7 @@ class EvalResult:
     steps: int
     videos: list[str] = field(default_factory=list)
     topdowns: list[str] = field(default_factory=list)
+    house_range: str = "eval"
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -162,7 +163,8 @@ def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tu
 
 def format_table(result: EvalResult) -> str:
     """A plain-text table: one row per category, then the mean over categories."""
-    lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} (unseen houses, "
+    houses = "unseen" if result.house_range == "eval" else "TRAIN (demonstration episodes)"
+    lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} ({houses} houses, "
              f"max {result.max_steps} steps)",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():
@@ -629,7 +631,8 @@ def evaluate_policy(
         episodes=ordered, per_category=per_category, sr=sr, spl=spl, soft_spl=soft_spl, seconds=seconds,
         steps=sum(r.steps for r in ordered),
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
-        topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [])
+        topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
+        house_range=house_range)
 
 
 def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar) -> dict[int, EpisodeRecord]:

@@ -18,7 +18,7 @@ from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from cnav_sapien.constants import STOP
 from continual.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
-from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, partition, resolve_stages
+from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, format_table, partition, resolve_stages
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = 32
@@ -107,6 +107,7 @@ def test_train_house_range_plays_the_demonstration_episodes():
     train = [e for e in get_episodes("hm3d", 1, "train", "tiny") if e.goal_category == "chair"][:2]
     assert [r.episode_id for r in result.episodes] == [e.episode_id for e in train]
     assert all(r.house_seed < 100_000 for r in result.episodes)  # the train seed range
+    assert result.house_range == "train" and "TRAIN" in format_table(result)
     with pytest.raises(EvaluationError, match="house_range must be 'eval' or 'train'"):
         evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="pretrain", **kwargs)
 
