@@ -29,6 +29,9 @@ class Preset:
     library: str = "sh3d"  # furniture: Sweet Home 3D models (procedural where missing) or "procedural"
     batch_size: int = PAPER.batch_size  # trajectories per BC batch
     eval_max_steps: int = NAV.max_episode_steps  # actions per evaluation episode at most
+    # DART noise of the demonstrations (probability of a random movement action; labels stay the expert's).
+    # small: 0.2, because on 600 demonstrations plain BC stops early off its own path (README, issue-5 bar).
+    demo_noise: float = 0.0
 
 
 TINY_HOUSE = HouseConfig(min_rooms=4, max_rooms=4, width_m=(7.0, 9.0), depth_m=(6.0, 8.0), min_room_m=2.6)
@@ -39,7 +42,7 @@ PRESETS: dict[str, Preset] = {
                    pretrain_houses=2, max_train_steps=40, batch_size=8, eval_max_steps=100),
     "small": Preset("small", train_houses=40, eval_houses=10, demos_per_category=200,
                     eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=50,
-                    replay_per_category=20, pretrain_houses=24),
+                    replay_per_category=20, pretrain_houses=24, demo_noise=0.2),
     "paper": Preset("paper", train_houses=800, eval_houses=20, demos_per_category=2000,
                     eval_episodes_per_category=200, geodesic_range_m=(1.5, 20.0), epochs=PAPER.epochs,
                     replay_per_category=PAPER.replay_per_category, house=HouseConfig(min_rooms=5, max_rooms=8,

@@ -21,11 +21,14 @@ SPLITS: dict[str, tuple[tuple[str, ...], ...]] = {
 NUM_STAGES = 4
 
 # House seed ranges: [start, stop). Disjoint, so evaluation is in unseen houses and the backbones are
-# pretrained on houses that neither training nor evaluation ever use.
+# pretrained on houses that neither training nor evaluation ever use. "val" houses are unseen too but
+# furnished with the *train* furniture models: choosing settings there never looks at the eval houses, and
+# comparing val with eval separates "new house" from "new furniture model" failures.
 HOUSE_SEED_RANGES: dict[str, tuple[int, int]] = {
     "train": (0, 100_000),
     "eval": (1_000_000, 1_100_000),
     "pretrain": (2_000_000, 2_100_000),
+    "val": (3_000_000, 3_100_000),
 }
 
 

@@ -161,9 +161,13 @@ def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tu
     return per_category, means[0], means[1], means[2]
 
 
+EVAL_HOUSE_RANGES = ("eval", "val", "train")  # what a policy may be evaluated on (pretrain houses: backbones only)
+
+
 def format_table(result: EvalResult) -> str:
     """A plain-text table: one row per category, then the mean over categories."""
-    houses = "unseen" if result.house_range == "eval" else "TRAIN (demonstration episodes)"
+    houses = {"eval": "unseen", "val": "VALIDATION (unseen, train furniture models)"}.get(
+        result.house_range, "TRAIN (demonstration episodes)")
     lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} ({houses} houses, "
              f"max {result.max_steps} steps)",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
@@ -218,7 +222,8 @@ def eval_episodes(split: str, preset: str, stages: Sequence[int], categories: Se
                   house_range: str = "eval") -> list[Episode]:
     """Episodes of `categories` in the eval (unseen) houses of `stages`, in file order; with `episodes_limit`
     the first that many of each category. `house_range="train"`: the demonstration episodes of the train
-    houses instead (a check of fitting, never a benchmark number)."""
+    houses instead (a check of fitting, never a benchmark number); `"val"`: unseen validation houses with the
+    train furniture models (for choosing settings without looking at the eval houses)."""
     if episodes_limit is not None and episodes_limit < 1:
         raise EvaluationError(f"episodes_limit {episodes_limit} must be >= 1")
     wanted = set(categories)
@@ -579,8 +584,9 @@ def evaluate_policy(
         video_dir / topdown_dir: write `<episode_id>.mp4` (RGB | depth) / `<episode_id>.png` (path) there.
         episodes_limit: at most this many episodes per category (the first in file order).
         image_size: camera resolution (None: the preset's); batch_envs: episodes run in lockstep per process.
-        house_range: "eval" (unseen houses: every reported number) or "train" (the demonstration episodes of
-            the train houses: how well the policy fits its own data, to tell fitting from generalisation).
+        house_range: "eval" (unseen houses: every reported number), "val" (unseen houses with the train
+            furniture models: for choosing settings, and to tell new-house from new-model failures) or "train"
+            (the demonstration episodes of the train houses: how well the policy fits its own data).
     """
     from tqdm import tqdm
 
@@ -593,8 +599,8 @@ def evaluate_policy(
     p = get_preset(preset)
     image_size = int(image_size or p.image_size)
     _check_compatible(policy, backbones, max_steps)
-    if house_range not in ("eval", "train"):
-        raise EvaluationError(f"house_range must be 'eval' or 'train', got {house_range!r}")
+    if house_range not in EVAL_HOUSE_RANGES:
+        raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]

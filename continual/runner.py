@@ -57,7 +57,8 @@ class RunConfig:
     batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
-    demo_noise: float = 0.0  # DART noise of demonstrations the run collects (must match already collected ones)
+    demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
+    random_start: float = 0.0  # probability that a training trajectory starts at a random frame (continual.random_start)
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
     eval_max_steps: int | None = None  # None: the preset's
@@ -84,10 +85,21 @@ class RunConfig:
         return d
 
 
+def resolve_demo_noise(noise: float | None, preset) -> float:
+    """The run's DART noise: the preset's unless given; in [0, 1)."""
+    noise = preset.demo_noise if noise is None else float(noise)
+    if not 0.0 <= noise < 1.0:
+        raise RunError(f"demo_noise must be in [0, 1) (got {noise})")
+    return noise
+
+
 def validate(cfg: RunConfig) -> RunConfig:
     check_arch(cfg.arch)
     check_split(cfg.split)
-    get_preset(cfg.preset)
+    preset = get_preset(cfg.preset)
+    cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
+    if not 0.0 <= cfg.random_start <= 1.0:
+        raise RunError(f"random_start must be in [0, 1] (got {cfg.random_start})")
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -153,7 +165,7 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
         build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
                             total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
         cache = FeatureCache(cache_dir)
-    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage)
+    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage, random_start=cfg.random_start)
 
 
 def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_size: int, per_category: int) -> int:
@@ -287,7 +299,9 @@ class SingleStageConfig:
     batch_size: int | None = None  # None: the preset's
     lr: float | None = None
     collect_workers: int = 1
-    demo_noise: float = 0.0
+    demo_noise: float | None = None  # None: the preset's
+    random_start: float = 0.0
+    eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None
     library: str | None = None
@@ -302,14 +316,20 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
     from continual.evaluate import evaluate_policy
 
+    from continual.evaluate import EVAL_HOUSE_RANGES
+
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
+    if cfg.eval_house_range not in EVAL_HOUSE_RANGES[:2]:
+        raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
+    if not 0.0 <= cfg.random_start <= 1.0:
+        raise RunError(f"random_start must be in [0, 1] (got {cfg.random_start})")
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                        collect_workers=cfg.collect_workers, demo_noise=cfg.demo_noise, library=cfg.library,
-                        backbones=cfg.backbones)
+                        collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
+                        library=cfg.library, backbones=cfg.backbones, random_start=cfg.random_start)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
@@ -326,13 +346,15 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
                   max_steps=preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
-                  progress=progress)
+                  progress=progress, house_range=cfg.eval_house_range)
     rows = {cfg.arch: evaluate_policy(policy, backbones, **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
                                           backbones, **kwargs)
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
+               "demo_noise": run_cfg.demo_noise, "random_start": cfg.random_start,
+               "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}

@@ -23,13 +23,14 @@ class FeatureStageData:
     """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch)."""
 
     def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
-                 seed: int = 0, max_len: int | None = None):
+                 seed: int = 0, max_len: int | None = None, random_start: float = 0.0):
         if with_bev and not cache.meta.get("with_bev"):
             raise ValueError(f"feature cache {cache.directory} was built without BEV maps")
         self.cache = cache
         self.with_bev = with_bev
         self.previous = list(previous)
         self.max_len = max_len
+        self.random_start = random_start  # see TrajectoryBatches: only this stage's own batches are cropped
         self.generator = torch.Generator().manual_seed(seed)
         self._trajectories = [self._load(i) for i in range(len(cache))]
 
@@ -54,4 +55,5 @@ class FeatureStageData:
         return iter(self._trajectories)
 
     def batches(self, batch_size: int) -> TrajectoryBatches:
-        return TrajectoryBatches(self._trajectories, batch_size, generator=self.generator)
+        return TrajectoryBatches(self._trajectories, batch_size, generator=self.generator,
+                                 random_start=self.random_start)

@@ -28,7 +28,9 @@ def format_single_stage_table(summary: dict) -> str:
     head = f"{'policy':<12} {'SR':>5} {'SPL':>5} {'SoftSPL':>7}  " + " ".join(f"{c[:10]:>10}" for c in cats)
     lines = [f"{summary['split']} stage {summary['stage']} ({summary['preset']}): {summary['trajectories']} "
              f"demos, {summary['train_frames']} frames, {summary['train_steps']} steps in "
-             f"{summary['train_seconds']} s; SR per category on the right", head]
+             f"{summary['train_seconds']} s; SR per category on the right"
+             + ("; VALIDATION houses (not a benchmark number)" if summary.get("eval_house_range") == "val" else ""),
+             head]
     for name, r in rows.items():
         per = " ".join(f"{_f(r['per_category'][c]['sr']):>10}" for c in cats)
         lines.append(f"{name:<12} {_f(r['sr'])} {_f(r['spl'])} {_f(r.get('soft_spl')):>7}  {per}")

@@ -29,8 +29,9 @@ class Args:
     """collector worker processes (one env each); 1 runs the env in this process"""
     out: Path | None = None
     """demos root (default: data/demos, i.e. $CNAV_DATA/demos)"""
-    noise: float = 0.0
-    """DART noise: probability of a random movement action instead of the expert's"""
+    noise: float | None = None
+    """DART noise: probability of a random movement action instead of the expert's (default: the preset's,
+    small 0.2)"""
     seed: int = 0
     """seed of the noise"""
     library: str | None = None

@@ -42,7 +42,8 @@ class Args:
     episodes_limit: int | None = None
     """at most this many episodes per category"""
     house_range: str = "eval"
-    """eval (unseen houses: the benchmark) or train (the demonstration episodes: a check of fitting)"""
+    """eval (unseen houses: the benchmark), val (unseen houses with the train furniture models: for choosing
+    settings) or train (the demonstration episodes: a check of fitting)"""
     image_size: int | None = None
     """camera resolution (default: the preset's)"""
     library: str | None = None

@@ -50,8 +50,11 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
-    demo_noise: float = 0.0
-    """DART noise of the demonstrations collected when missing (collected ones must have the same)"""
+    demo_noise: float | None = None
+    """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
+    ones must have the same)"""
+    random_start: float = 0.0
+    """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
 
 
 def main(args: Args) -> None:
@@ -64,6 +67,7 @@ def main(args: Args) -> None:
                     batch_size=args.batch_size, collect_workers=args.collect_workers, demo_noise=args.demo_noise,
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
+                    random_start=args.random_start,
                     policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)
     print(format_results_table(results))

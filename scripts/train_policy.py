@@ -40,12 +40,17 @@ class Args:
     """evaluate at most this many episodes per category"""
     baselines: bool = True
     """also evaluate the random and forward-until-blocked baselines"""
+    eval_house_range: str = "eval"
+    """eval (unseen houses: the benchmark) or val (unseen houses, train furniture: for choosing settings)"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
-    demo_noise: float = 0.0
-    """DART noise of the demonstrations collected when missing (collected ones must have the same)"""
+    demo_noise: float | None = None
+    """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
+    ones must have the same)"""
+    random_start: float = 0.0
+    """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
 
 
 def main(args: Args) -> None:
@@ -57,7 +62,7 @@ def main(args: Args) -> None:
         epochs=args.epochs, max_train_steps=args.max_train_steps, batch_size=args.batch_size,
         collect_workers=args.collect_workers, demo_noise=args.demo_noise, eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
-        backbones=args.backbones,
+        backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
         policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
     print(format_single_stage_table(summary))
 

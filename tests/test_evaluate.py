@@ -108,8 +108,28 @@ def test_train_house_range_plays_the_demonstration_episodes():
     assert [r.episode_id for r in result.episodes] == [e.episode_id for e in train]
     assert all(r.house_seed < 100_000 for r in result.episodes)  # the train seed range
     assert result.house_range == "train" and "TRAIN" in format_table(result)
-    with pytest.raises(EvaluationError, match="house_range must be 'eval' or 'train'"):
+    with pytest.raises(EvaluationError, match="house_range must be one of eval, val, train"):
         evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="pretrain", **kwargs)
+
+
+def test_val_house_range_uses_unseen_houses_with_train_models():
+    """house_range="val": houses of their own seed range (never trained or evaluated on), furnished with the
+    train furniture models, so settings can be chosen without looking at the eval houses."""
+    from cnav_sapien.episodes import house_seeds
+    from cnav_sapien.presets import get_preset
+    from cnav_sapien.scenes.generator import generate_house
+
+    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=3, image_size=IMAGE,
+                  progress=False, episodes_limit=1)
+    result = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="val", **kwargs)
+    assert result.house_range == "val" and "VALIDATION" in format_table(result)
+    assert all(3_000_000 <= r.house_seed < 3_100_000 for r in result.episodes)
+    p = get_preset("tiny")
+    models = lambda seed: {o.model_id for o in generate_house(seed, p.house, p.library).objects}  # noqa: E731
+    val_models = set().union(*(models(s) for s in house_seeds(p, "val")))
+    eval_models = set().union(*(models(s) for s in house_seeds(p, "eval")))
+    train_models = set().union(*(models(s) for s in house_seeds(p, "train")))
+    assert val_models and not val_models & (eval_models - train_models)
 
 
 def test_forward_until_blocked_turns_when_blocked():

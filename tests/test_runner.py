@@ -84,10 +84,18 @@ def test_resume_with_other_backbones_is_refused(finished_run):
     (dict(split="hm4d"), "unknown split 'hm4d'"),
     (dict(stage_order=(1, 2, 2, 4)), "not a permutation"),
     (dict(arch="rnn", method="lora"), "rnn"),
+    (dict(demo_noise=1.0), "demo_noise must be in"),
 ])
 def test_bad_configuration_is_one_clear_error(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message):
         validate(_cfg(tmp_path, **kw))
+
+
+def test_demo_noise_defaults_to_the_presets(tmp_path):
+    """No --demo-noise: the preset's DART noise (small 0.2, tiny 0), recorded in the run's identity."""
+    assert validate(_cfg(tmp_path, preset="small")).demo_noise == 0.2
+    assert validate(_cfg(tmp_path, preset="tiny")).demo_noise == 0.0
+    assert validate(_cfg(tmp_path, preset="small", demo_noise=0.0)).identity()["demo_noise"] == 0.0
 
 
 def tmp_run_dir(cfg: RunConfig):

@@ -241,7 +241,7 @@ def _collect(plan: list[tuple[int, int, Episode]], stores: dict[int, StageStore]
 
 
 def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4), out_dir: str | Path | None = None,
-                  *, workers: int = 1, seed: int = 0, noise: float = 0.0, library: str | None = None,
+                  *, workers: int = 1, seed: int = 0, noise: float | None = None, library: str | None = None,
                   image_size: int | None = None, chunk_frames: int = 1024, frames_per_batch: int = 32,
                   progress: bool = True, stop_after_chunks: int | None = None, write_stats: bool = True) -> dict:
     """Collect (or finish) the expert demonstrations of `stages` under `<out_dir>/<split>/<preset>/`.
@@ -258,8 +258,9 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
         >>> summary["stages"][1]["status"], load_stage("hm3d", "tiny", 1).num_trajectories
         ('complete', 12)
     """
-    stages = check_collect_args(split, preset, stages, workers, noise)
+    stages = check_collect_args(split, preset, stages, workers, 0.0 if noise is None else noise)
     p = get_preset(preset)
+    noise = p.demo_noise if noise is None else noise  # None: the preset's DART noise
     library = library or p.library
     image_size = int(image_size or p.image_size)
     if chunk_frames < 1 or frames_per_batch < 1:
@@ -306,6 +307,6 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
 
 
 def collect_stage(split: str, preset: str, stage: int, out_dir: str | Path | None = None, workers: int = 1,
-                  seed: int = 0, noise: float = 0.0, **kwargs) -> dict:
+                  seed: int = 0, noise: float | None = None, **kwargs) -> dict:
     """`collect_demos` for one stage."""
     return collect_demos(split, preset, (stage,), out_dir, workers=workers, seed=seed, noise=noise, **kwargs)

@@ -36,7 +36,7 @@ from ..scenes.cache import House, load_house
 from ..splits import check_house_range, check_split, check_stage
 from .house_builder import build_house_actors
 
-HOUSE_RANGES = ("train", "eval", "pretrain")
+HOUSE_RANGES = ("train", "eval", "pretrain", "val")
 
 
 class EnvConfigError(ValueError):

@@ -121,23 +121,38 @@ def collate_trajectories(trajectories: Sequence[TensorDictBase]) -> TensorDict:
 
 
 class TrajectoryBatches:
-    """One epoch over a list of trajectories: shuffled by `generator`, collated `batch_size` at a time."""
+    """One epoch over a list of trajectories: shuffled by `generator`, collated `batch_size` at a time.
+
+    `random_start` > 0: each trajectory, with that probability, starts at a random frame instead of its first
+    (`continual.random_start.restart_trajectory`: pose re-expressed from there), drawn anew every epoch.
+    """
 
     def __init__(self, trajectories: Sequence[TensorDictBase], batch_size: int, *,
-                 generator: torch.Generator | None = None) -> None:
+                 generator: torch.Generator | None = None, random_start: float = 0.0) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if not 0.0 <= random_start <= 1.0:
+            raise ValueError(f"random_start must be in [0, 1], got {random_start}")
         self.trajectories = trajectories
         self.batch_size = batch_size
         self.generator = generator
+        self.random_start = float(random_start)
 
     def __len__(self) -> int:
         return math.ceil(len(self.trajectories) / self.batch_size)
 
+    def _pick(self, i: int) -> TensorDictBase:
+        trajectory = self.trajectories[i]
+        if self.random_start <= 0.0 or float(torch.rand((), generator=self.generator)) >= self.random_start:
+            return trajectory
+        from continual.random_start import random_offset, restart_trajectory
+
+        return restart_trajectory(trajectory, random_offset(int(trajectory.batch_size[0]), self.generator))
+
     def __iter__(self) -> Iterator[TensorDict]:
         order = torch.randperm(len(self.trajectories), generator=self.generator).tolist()
         for start in range(0, len(order), self.batch_size):
-            yield collate_trajectories([self.trajectories[i] for i in order[start: start + self.batch_size]])
+            yield collate_trajectories([self._pick(i) for i in order[start: start + self.batch_size]])
 
 
 class MixedBatches:
