@@ -23,11 +23,19 @@ def _run_one(cfg: RunConfig) -> str:
     return str(Path(cfg.out) / cfg.name())
 
 
+def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
+    """A grid entry: "cnav" or "cnav:no_kd,uniform" (method, then its ablations after a colon)."""
+    method, _, ablations = entry.partition(":")
+    return method.strip(), tuple(a.strip() for a in ablations.split(",") if a.strip())
+
+
 def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
                   seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
                   base: RunConfig | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
-    comparison.md, sr_spl.png). Invalid pairs (rnn + lora) are skipped with a note."""
+    comparison.md, sr_spl.png). A method entry may carry cnav ablations (`"cnav:no_kd"`, see `parse_method`);
+    `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
+    skipped with a note."""
     from .report import write_comparison_report
     from .strategies import StrategyError
 
@@ -36,17 +44,21 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     base = base or RunConfig()
     configs = []
     for arch in archs:
-        for method in methods:
+        for entry in methods:
+            method, ablations = parse_method(entry)
             for seed in seeds or [0]:
                 cfg = replace(base, arch=arch, method=method, split=split, preset=preset, seed=seed, out=out,
-                              ablations=())
+                              ablations=ablations)
                 try:
                     validate(cfg)
                 except StrategyError as e:
-                    print(f"skip {arch} + {method}: {e}")
+                    if (arch, method) != ("rnn", "lora"):  # a bad entry is an error, not a silent skip
+                        raise
+                    print(f"skip {arch} + {entry}: {e}")
                     continue
-                prepare_run_dir(cfg)  # refuses a folder of another configuration before anything runs
                 configs.append(cfg)
+    for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
+        prepare_run_dir(cfg, create=False)
     if workers == 1:
         run_dirs = [_run_one(c) for c in configs]
     else:

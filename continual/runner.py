@@ -114,10 +114,11 @@ def _write_json(path: Path, data: dict) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
-def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None) -> Path:
+def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: bool = True) -> Path:
     """The run folder; a new one gets `config.json` (identity, constants, backbone id), an existing one must
     match it. `backbones_id` (`agents.feature_cache.backbone_id`) catches a resume after the default weights
-    changed, which the identity alone (``backbones: null``) cannot."""
+    changed, which the identity alone (``backbones: null``) cannot. `create=False` only checks (a grid checks
+    all its folders before running any, and must not write a config without the backbone id)."""
     run_dir = Path(cfg.out) / cfg.name()
     config_path = run_dir / "config.json"
     if config_path.exists():
@@ -129,7 +130,7 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None) -> Path:
         if backbones_id is not None and stored.get("backbones_id") != backbones_id:
             raise RunError(f"run folder {run_dir} was trained with backbones {stored.get('backbones_id')}, not "
                            f"{backbones_id}; use another --out or --run-name")
-    else:
+    elif create:
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict(),
                                   "backbones_id": backbones_id})

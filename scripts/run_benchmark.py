@@ -1,6 +1,7 @@
 """Several continual runs and the paper-style table (Avg / Last SR and SPL per arch x method).
 
     python scripts/run_benchmark.py --archs rnn transformer --methods finetune replay cnav --preset small
+    python scripts/run_benchmark.py --archs rnn --methods cnav cnav:no_kd cnav:no_fr cnav:uniform --epochs 25
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ class Args:
     archs: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")
     """decoders to run"""
     methods: tuple[str, ...] = ("finetune", "lora", "lwf", "merge", "replay", "cnav")
-    """continual methods to run (rnn + lora is skipped: the paper reports none)"""
+    """continual methods to run (rnn + lora is skipped: the paper reports none); cnav ablations after a colon,
+    e.g. cnav:no_kd cnav:uniform"""
     split: str = "hm3d"
     """category split"""
     preset: str = "small"
@@ -28,13 +30,24 @@ class Args:
     """runs in parallel processes"""
     out: str = "runs"
     """runs folder"""
+    epochs: int | None = None
+    """BC epochs per stage (default: the preset's)"""
+    eval_episodes_per_category: int | None = None
+    """evaluate at most this many episodes per seen category after each stage (default: all of the preset's)"""
+    demo_noise: float | None = None
+    """DART noise of the demonstrations (default: the preset's)"""
+    backbones: str | None = None
+    """folder of backbone weights (default: the shipped assets/backbones)"""
 
 
 def main(args: Args) -> None:
     from continual.benchmark import run_benchmark
+    from continual.runner import RunConfig
 
+    base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
+                     demo_noise=args.demo_noise, backbones=args.backbones)
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
-                            seeds=list(args.seeds), workers=args.workers, out=args.out)
+                            seeds=list(args.seeds), workers=args.workers, out=args.out, base=base)
     print((out_dir / "benchmark.md").read_text())
     print(f"written: {out_dir}")
 

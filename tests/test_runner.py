@@ -108,3 +108,35 @@ def test_config_json_records_identity(finished_run):
     cfg, _, _ = finished_run
     stored = json.loads((tmp_run_dir(cfg) / "config.json").read_text())
     assert stored["identity"]["arch"] == "transformer" and stored["constants"]["paper"]["lambda_kd"] == 5.0
+
+
+def test_benchmark_method_entries_carry_ablations():
+    from continual.benchmark import parse_method
+
+    assert parse_method("cnav") == ("cnav", ())
+    assert parse_method("cnav:no_kd,uniform") == ("cnav", ("no_kd", "uniform"))
+
+
+def test_benchmark_refuses_a_bad_entry_before_running(tmp_path):
+    from continual.benchmark import run_benchmark
+
+    with pytest.raises(ValueError, match="unknown ablation"):
+        run_benchmark(["rnn"], ["cnav:no_xx"], preset="tiny", out=str(tmp_path))
+    with pytest.raises(ValueError, match="only apply to method 'cnav'"):
+        run_benchmark(["rnn"], ["finetune:no_kd"], preset="tiny", out=str(tmp_path))
+    assert not any(tmp_path.iterdir())  # nothing was started
+
+
+def test_benchmark_grid_over_a_finished_run_resumes_and_tabulates(finished_run):
+    """run_benchmark checks every folder first without writing, then resumes: a finished run is only tabulated
+    (a config written by the check, without the backbone id, used to make the run refuse its own folder)."""
+    from dataclasses import replace
+
+    from continual.benchmark import run_benchmark
+
+    cfg, _, results = finished_run
+    base = replace(cfg, ablations=())
+    out_dir = run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=cfg.out, base=base)
+    table = (out_dir / "benchmark.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| C-Nav |"))
+    assert f"{results['avg']['sr']:.1f}" in row and (out_dir / "benchmark.csv").exists()
