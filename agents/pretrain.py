@@ -44,11 +44,25 @@ def split_by_house(data: dict[str, torch.Tensor], val_houses: int) -> tuple[dict
     return {k: v[~held] for k, v in data.items()}, {k: v[held] for k, v in data.items()}
 
 
+def _cache_matches_houses(house_seed: torch.Tensor, preset: str, houses: int | None) -> bool:
+    """Cached frames come from the requested pretraining houses: only those, and at least half of them (the
+    frame budget can run out before the last houses: the shipped 14,000 frames cover 19 of 24)."""
+    from cnav_sapien.presets import get_preset
+    from cnav_sapien.splits import house_seed as seed_of
+
+    n = houses if houses is not None else get_preset(preset).pretrain_houses
+    wanted = {seed_of("pretrain", i) for i in range(n)}
+    cached = {int(s) for s in house_seed}
+    return cached <= wanted and len(cached) >= 0.5 * len(wanted)
+
+
 def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
                             out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
-                            augment: bool = False, val_houses: int = 0) -> dict:
+                            augment: bool = False, val_houses: int = 0, houses: int | None = None) -> dict:
     """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
-    `val_houses` houses, validate on those, save to `out_dir`; returns the summary."""
+    `val_houses` houses, validate on those, save to `out_dir`; returns the summary. `houses`: render from
+    that many pretraining houses instead of the preset's `pretrain_houses` (a cache from other houses is
+    re-rendered)."""
     from cnav_sapien.pretrain_frames import render_pretrain_frames
 
     t0 = time.perf_counter()
@@ -58,10 +72,13 @@ def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: 
         if set(data) < {*FRAME_KEYS, "house_seed"} or len(data["rgb"]) < frames:  # older label set or fewer frames
             print(f"{frames_cache}: stale frames cache (other labels or fewer than {frames} frames); re-rendering")
             data = None
+        elif not _cache_matches_houses(data["house_seed"][:frames], preset, houses):
+            print(f"{frames_cache}: frames of other pretraining houses; re-rendering")
+            data = None
         else:
             data = {k: v[:frames] for k, v in data.items()}
     if data is None:
-        data = render_pretrain_frames(preset, frames, seed=seed)
+        data = render_pretrain_frames(preset, frames, seed=seed, houses=houses)
         if frames_cache is not None:
             Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)
             torch.save(data, frames_cache)

@@ -22,9 +22,16 @@ from .episodes import Episode, generate_episodes, save_episodes
 from .presets import get_preset
 
 
-def pretrain_episodes(preset: str, per_category: int, seed: int = 0) -> list[Episode]:
-    """Episodes toward every category present in the preset's pretraining houses."""
+def pretrain_episodes(preset: str, per_category: int, seed: int = 0, houses: int | None = None) -> list[Episode]:
+    """Episodes toward every category present in the preset's pretraining houses (`houses`: that many
+    instead of the preset's `pretrain_houses`)."""
+    from dataclasses import replace
+
     p = get_preset(preset)
+    if houses is not None:
+        if houses < 1:
+            raise ValueError(f"houses must be >= 1 (got {houses})")
+        p = replace(p, pretrain_houses=int(houses))
     episodes = [e for stage in range(1, 5)
                 for e in generate_episodes("mp3d", stage, "pretrain", p, per_category, seed=seed, library=p.library,
                                            skip_missing=True)]
@@ -32,8 +39,8 @@ def pretrain_episodes(preset: str, per_category: int, seed: int = 0) -> list[Epi
 
 
 def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None = None, every: int = 2,
-                           noise: float = 0.3, seed: int = 0, min_pixels: int = 80, columns: int = 4
-                           ) -> dict[str, torch.Tensor]:
+                           noise: float = 0.3, seed: int = 0, min_pixels: int = 80, columns: int = 4,
+                           houses: int | None = None) -> dict[str, torch.Tensor]:
     """`frames` labelled frames: {"rgb" uint8 [N,H,W,3], "depth" float16 [N,H,W,1], "visible" bool [N,21],
     "distance" float32 [N,21] (NaN where not visible), "columns" bool [N,21,columns], "house_seed" int64 [N]}.
     A category appears in a band when at least `min_pixels / columns` of its pixels lie there. Episodes (sorted
@@ -44,7 +51,7 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None
     p = get_preset(preset)
     if per_category is None:
         per_category = max(3, round(frames / (NUM_CATEGORIES * 20)))
-    episodes = pretrain_episodes(preset, per_category, seed)
+    episodes = pretrain_episodes(preset, per_category, seed, houses)
     path = data_root() / "pretrain" / f"{preset}_episodes.json"
     save_episodes(path, episodes)
     env = gym.make("CNavObjectNav-v1", preset=preset, house_range="pretrain", episodes_path=str(path),

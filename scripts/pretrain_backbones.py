@@ -30,6 +30,8 @@ class Args:
     """rendered frames are kept here and reused when present"""
     augment: bool = False
     """random mirror (labels mirrored too) and colour jitter of every training batch (the shipped weights: off)"""
+    houses: int | None = None
+    """pretraining houses to render from (default: the preset's, small 24)"""
     val_houses: int = 0
     """pretraining houses held out (the last seeds) to report validation losses (the shipped weights: 0)"""
     threads: int = 1
@@ -44,7 +46,8 @@ def main(args: Args) -> None:
     torch.set_num_threads(args.threads)
 
     summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache,
-                                      augment=args.augment, val_houses=args.val_houses)
+                                      augment=args.augment, val_houses=args.val_houses,
+                                      houses=args.houses)
     print(json.dumps({k: v for k, v in summary.items() if k != "visible_rate"}, indent=1))
 
 

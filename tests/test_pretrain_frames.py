@@ -21,3 +21,18 @@ def test_tiny_pretrain_frames_labels_are_consistent():
     assert (data["distance"][data["visible"]] > 0).all()
     low, high = HOUSE_SEED_RANGES["pretrain"]
     assert all(low <= int(s) < high for s in data["house_seed"])
+
+
+def test_houses_override_spreads_episodes_over_more_pretraining_houses():
+    """`houses=N` renders from N pretraining houses instead of the preset's; a frames cache of other houses
+    is not reused."""
+    from agents.pretrain import _cache_matches_houses
+    from cnav_sapien.pretrain_frames import pretrain_episodes
+    from cnav_sapien.splits import house_seed
+
+    default = {e.house_seed for e in pretrain_episodes("tiny", 2)}
+    more = {e.house_seed for e in pretrain_episodes("tiny", 2, houses=4)}
+    assert default <= {house_seed("pretrain", i) for i in range(2)}
+    assert more <= {house_seed("pretrain", i) for i in range(4)} and len(more) > len(default)
+    seeds = torch.tensor(sorted(default))
+    assert _cache_matches_houses(seeds, "tiny", None) and not _cache_matches_houses(seeds, "tiny", 8)
