@@ -58,7 +58,7 @@ class RunConfig:
     lr: float | None = None
     collect_workers: int = 1
     demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
-    random_start: float = 0.0  # probability that a training trajectory starts at a random frame (continual.random_start)
+    random_start: float = 0.0  # P(a training trajectory starts at a random frame): continual.random_start
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
     eval_max_steps: int | None = None  # None: the preset's
@@ -315,9 +315,7 @@ class SingleStageConfig:
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
     """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
     from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
-    from continual.evaluate import evaluate_policy
-
-    from continual.evaluate import EVAL_HOUSE_RANGES
+    from continual.evaluate import EVAL_HOUSE_RANGES, evaluate_policy
 
     check_arch(cfg.arch)
     check_split(cfg.split)

@@ -26,11 +26,11 @@ def walk(n=7, seed=0):
     xs = torch.cumsum(torch.rand(n, generator=g), 0).tolist()
     ys = torch.cumsum(torch.rand(n, generator=g) - 0.5, 0).tolist()
     yaws = (torch.rand(n, generator=g) * 6 - 3).tolist()
-    return list(zip(xs, ys, yaws))
+    return list(zip(xs, ys, yaws, strict=True))
 
 
 def as_trajectory(poses, start):
-    gps, compass = zip(*(env_pose(x, y, yaw, start) for x, y, yaw in poses))
+    gps, compass = zip(*(env_pose(x, y, yaw, start) for x, y, yaw in poses), strict=True)
     n = len(poses)
     return TensorDict({"gps": torch.tensor(gps), "compass": torch.tensor(compass)[:, None],
                        "prev_action": torch.arange(n) % 4, "action": torch.arange(n) % 3,
