@@ -93,13 +93,18 @@ def resolve_demo_noise(noise: float | None, preset) -> float:
     return noise
 
 
+def check_random_start(probability: float) -> None:
+    """One line for a random-start probability outside [0, 1] (before any data is loaded)."""
+    if not 0.0 <= probability <= 1.0:
+        raise RunError(f"random_start must be in [0, 1] (got {probability})")
+
+
 def validate(cfg: RunConfig) -> RunConfig:
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
     cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
-    if not 0.0 <= cfg.random_start <= 1.0:
-        raise RunError(f"random_start must be in [0, 1] (got {cfg.random_start})")
+    check_random_start(cfg.random_start)
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -315,15 +320,14 @@ class SingleStageConfig:
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
     """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
     from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
-    from continual.evaluate import EVAL_HOUSE_RANGES, evaluate_policy
+    from continual.evaluate import evaluate_policy
 
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
-    if cfg.eval_house_range not in EVAL_HOUSE_RANGES[:2]:
+    if cfg.eval_house_range not in ("eval", "val"):
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
-    if not 0.0 <= cfg.random_start <= 1.0:
-        raise RunError(f"random_start must be in [0, 1] (got {cfg.random_start})")
+    check_random_start(cfg.random_start)
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
