@@ -29,13 +29,27 @@ def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
     return method.strip(), tuple(a.strip() for a in ablations.split(",") if a.strip())
 
 
+def _share_first_stages(configs: list[RunConfig]) -> list[list[RunConfig]]:
+    """Two waves: the first config of each (arch, seed) trains everything; the others adopt its stage 1."""
+    sources: dict[tuple[str, int], RunConfig] = {}
+    adopters = []
+    for cfg in configs:
+        key = (cfg.arch, cfg.seed)
+        if key not in sources:
+            sources[key] = cfg
+        else:
+            adopters.append(replace(cfg, first_stage_from=str(Path(cfg.out) / sources[key].name())))
+    return [list(sources.values()), adopters]
+
+
 def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
                   seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
-                  base: RunConfig | None = None) -> Path:
+                  base: RunConfig | None = None, share_first_stage: bool = False) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
     comparison.md, sr_spl.png). A method entry may carry cnav ablations (`"cnav:no_kd"`, see `parse_method`);
     `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
-    skipped with a note."""
+    skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
+    first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first."""
     from .report import write_comparison_report
     from .strategies import StrategyError
 
@@ -59,13 +73,15 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                 configs.append(cfg)
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
-    if workers == 1:
-        run_dirs = [_run_one(c) for c in configs]
-    else:
-        for c in configs[:1]:  # demonstrations and features are shared: build them once, first
-            _run_one(c)
-        with mp.get_context("spawn").Pool(workers) as pool:
-            run_dirs = pool.map(_run_one, configs)
+    waves = _share_first_stages(configs) if share_first_stage else [configs[:1], configs[1:]]
+    for wave in waves:  # the first wave builds what later ones share (demos, features, first stages)
+        if workers == 1 or len(wave) < 2:
+            for cfg in wave:
+                _run_one(cfg)
+        else:
+            with mp.get_context("spawn").Pool(workers) as pool:
+                pool.map(_run_one, wave)
+    run_dirs = [str(Path(c.out) / c.name()) for c in configs]  # table rows in the grid's order
     out_dir = Path(out) / f"benchmark__{split}__{preset}"
     write_comparison_report([Path(d) for d in run_dirs], out_dir)
     return out_dir

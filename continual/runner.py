@@ -66,6 +66,7 @@ class RunConfig:
     backbones: str | None = None  # a backbone weights folder; None: the shipped default
     torch_threads: int = 1  # 2 threads are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared
     policy_overrides: dict = field(default_factory=dict)
+    first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
 
     def name(self) -> str:
         if self.run_name:
@@ -78,7 +79,7 @@ class RunConfig:
     def identity(self) -> dict:
         """The fields a resumed run must share with the run folder."""
         d = asdict(self)
-        for k in ("out", "run_name", "collect_workers", "eval_workers", "torch_threads"):
+        for k in ("out", "run_name", "collect_workers", "eval_workers", "torch_threads", "first_stage_from"):
             d.pop(k)
         d["ablations"] = list(d["ablations"])
         d["stage_order"] = list(d["stage_order"])
@@ -224,6 +225,12 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             print(f"stage {k + 1} ({stage}: {', '.join(new)}) already done; resuming after it")
             continue
         shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
+        if k == 0 and cfg.first_stage_from:
+            policy, result = adopt_first_stage(cfg, Path(cfg.first_stage_from), strategy, data, stage_dir,
+                                               backbone_id(backbones))
+            stage_results.append(result)
+            print(f"stage 1 ({stage}: {', '.join(new)}) adopted from {cfg.first_stage_from}: SR {result['sr']:.1f}")
+            continue
         t0 = time.perf_counter()
         strategy.before_stage(k, policy, data)
         batch_size = cfg.batch_size or preset.batch_size
@@ -259,6 +266,58 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+FIRST_STAGE_FREE_FIELDS = ("method", "ablations")
+"""identity fields in which a run may differ from the run whose first stage it adopts"""
+
+
+def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: Path, backbones_id: str):
+    """Take the finished first stage of the run folder `source` instead of training it again.
+
+    Why this is exact: at stage 0 every strategy whose `first_stage_is_plain_bc()` is true trains plain
+    behaviour cloning (no teacher, no buffer yet, the stage's own batches; LoRA only with its default
+    `first_stage_full`), so, with the same seed and data, its stage-1 policy is bitwise the source's, and so is
+    the evaluation. The strategy's own `after_stage(0)` then runs here on that policy (filling cnav's feature
+    buffer or replay's memory with this run's options). Refused (one line) when the source belongs to another
+    configuration (anything but method and ablations), used other backbones, has no finished first stage, or
+    when either strategy's first stage is not plain BC. Later stages start from a fresh process RNG, as after
+    any resume. `done.json` records the source."""
+    from .strategies import StrategyError
+
+    config_path = source / "config.json"
+    done_path = source / "stage_1" / "done.json"
+    if not config_path.exists() or not done_path.exists():
+        raise RunError(f"first_stage_from {source}: not a run folder with a finished stage 1 "
+                       f"(needs {config_path.name} and stage_1/done.json)")
+    stored = json.loads(config_path.read_text())
+    mine = {k: v for k, v in cfg.identity().items() if k not in FIRST_STAGE_FREE_FIELDS}
+    theirs = {k: v for k, v in stored.get("identity", {}).items() if k not in FIRST_STAGE_FREE_FIELDS}
+    if mine != theirs:
+        diff = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
+        raise RunError(f"first_stage_from {source} belongs to another configuration (differs in: {', '.join(diff)})")
+    if stored.get("backbones_id") != backbones_id:
+        raise RunError(f"first_stage_from {source} was trained with backbones {stored.get('backbones_id')}, "
+                       f"not {backbones_id}")
+    try:
+        source_strategy = load_strategy(source / "stage_1" / "strategy")
+    except (StrategyError, FileNotFoundError, OSError) as e:
+        raise RunError(f"first_stage_from {source}: cannot read its stage-1 strategy ({e})") from None
+    for who, s in (("this run's", strategy), (f"the source's ({source_strategy.name})", source_strategy)):
+        if not s.first_stage_is_plain_bc():
+            raise RunError(f"first_stage_from: {who} strategy does not train plain BC in its first stage, "
+                           "so the first stage cannot be shared")
+    policy = load_policy(source / "stage_1" / "policy.pt", cfg.arch)
+    strategy.before_stage(0, policy, data)
+    strategy.after_stage(0, policy, data)
+    result = json.loads((source / "stage_1" / "result.json").read_text())
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    save_policy(stage_dir / "policy.pt", policy)
+    strategy.save(stage_dir / "strategy")
+    _write_json(stage_dir / "result.json", result)
+    shutil.copyfile(source / "stage_1" / "evaluation.json", stage_dir / "evaluation.json")
+    _write_json(stage_dir / "done.json", {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)})
+    return policy, result
 
 
 def _train_steps(cfg: RunConfig | SingleStageConfig, preset, epoch_batches: int) -> int:

@@ -38,6 +38,8 @@ class Args:
     """DART noise of the demonstrations (default: the preset's)"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
+    share_first_stage: bool = False
+    """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
 
 
 def main(args: Args) -> None:
@@ -47,7 +49,8 @@ def main(args: Args) -> None:
     base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
                      demo_noise=args.demo_noise, backbones=args.backbones)
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
-                            seeds=list(args.seeds), workers=args.workers, out=args.out, base=base)
+                            seeds=list(args.seeds), workers=args.workers, out=args.out, base=base,
+                            share_first_stage=args.share_first_stage)
     print((out_dir / "benchmark.md").read_text())
     print(f"written: {out_dir}")
 

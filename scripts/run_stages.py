@@ -55,6 +55,9 @@ class Args:
     ones must have the same)"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
+    first_stage_from: str | None = None
+    """a run folder of the same configuration but another method whose finished stage 1 this run adopts
+    instead of training it again (stage 1 is plain BC for every method); done.json records it"""
 
 
 def main(args: Args) -> None:
@@ -67,7 +70,7 @@ def main(args: Args) -> None:
                     batch_size=args.batch_size, collect_workers=args.collect_workers, demo_noise=args.demo_noise,
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
-                    random_start=args.random_start,
+                    random_start=args.random_start, first_stage_from=args.first_stage_from,
                     policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)
     print(format_results_table(results))

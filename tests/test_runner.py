@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from continual.results import load_results
 from continual.runner import RunConfig, RunError, run_stages, validate
@@ -117,6 +118,19 @@ def test_benchmark_method_entries_carry_ablations():
     assert parse_method("cnav:no_kd,uniform") == ("cnav", ("no_kd", "uniform"))
 
 
+def test_benchmark_shares_the_first_stage_per_arch_and_seed(tmp_path):
+    from continual.benchmark import _share_first_stages
+
+    configs = [_cfg(tmp_path, arch=a, method=m, seed=s) for a in ("rnn", "bev") for s in (0, 1)
+               for m in ("finetune", "cnav", "replay")]
+    sources, adopters = _share_first_stages(configs)
+    assert [(c.arch, c.seed, c.method) for c in sources] == [("rnn", 0, "finetune"), ("rnn", 1, "finetune"),
+                                                              ("bev", 0, "finetune"), ("bev", 1, "finetune")]
+    assert len(adopters) == 8 and all(c.method != "finetune" for c in adopters)
+    assert {c.first_stage_from for c in adopters if (c.arch, c.seed) == ("bev", 1)} == {
+        str(tmp_path / "runs" / "bev__finetune__hm3d__tiny__1")}
+
+
 def test_benchmark_refuses_a_bad_entry_before_running(tmp_path):
     from continual.benchmark import run_benchmark
 
@@ -140,3 +154,32 @@ def test_benchmark_grid_over_a_finished_run_resumes_and_tabulates(finished_run):
     table = (out_dir / "benchmark.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| C-Nav |"))
     assert f"{results['avg']['sr']:.1f}" in row and (out_dir / "benchmark.csv").exists()
+
+
+def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
+    """`first_stage_from`: stage 1 is taken (policy, result) from a finished run of another method and only the
+    strategy's after_stage runs; a source of another configuration is refused in one line."""
+    from agents.feature_cache import backbone_id
+    from continual.runner import adopt_first_stage, load_backbones_for, stage_features
+    from continual.strategies import make_strategy
+
+    cfg, _, results = finished_run
+    source = tmp_run_dir(cfg)
+    replay_cfg = validate(_cfg(tmp_path, method="replay", first_stage_from=str(source)))
+    assert replay_cfg.identity() == validate(_cfg(tmp_path, method="replay")).identity()  # provenance, not identity
+    backbones = load_backbones_for(replay_cfg)
+    data = stage_features(replay_cfg, 1, backbones)
+    strategy = make_strategy("replay", arch=cfg.arch, per_category=2)
+    stage_dir = tmp_path / "stage_1"
+    policy, result = adopt_first_stage(replay_cfg, source, strategy, data, stage_dir, backbone_id(backbones))
+    assert result == results["stages"][0]
+    source_state = torch.load(source / "stage_1" / "policy.pt", weights_only=False)["state_dict"]
+    assert all(torch.equal(v, policy.state_dict()[k]) for k, v in source_state.items())
+    assert strategy.completed == [0] and strategy.memory_bytes() > 0  # replay's own memory was filled here
+    assert json.loads((stage_dir / "done.json").read_text())["adopted_from"] == str(source)
+    other = validate(_cfg(tmp_path, method="replay", max_train_steps=3))
+    with pytest.raises(RunError, match="belongs to another configuration .*max_train_steps"):
+        adopt_first_stage(other, source, make_strategy("replay", arch=cfg.arch), data, tmp_path / "x",
+                          backbone_id(backbones))
+    with pytest.raises(RunError, match="not a run folder with a finished stage 1"):
+        adopt_first_stage(replay_cfg, tmp_path / "nothing", strategy, data, tmp_path / "y", backbone_id(backbones))

@@ -413,6 +413,34 @@ def test_each_method_trains_checkpoints_and_resumes(method, tmp_path):
     assert resumed.completed == [0, 1]
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_first_stage_of_every_method_is_plain_bc(method):
+    """The claim behind `--first-stage-from`: a strategy whose `first_stage_is_plain_bc()` is true trains
+    stage 0 to bitwise the weights of plain BC (same seed, same data); LoRA without first_stage_full does not."""
+    arch = "transformer"
+    options = {"per_category": 2} if method in ("replay", "cnav") else {}
+    strategy = make_strategy(method, arch=arch, seed=3, **options)
+    assert strategy.first_stage_is_plain_bc()
+
+    def trained(with_strategy):
+        torch.manual_seed(0)
+        policy = make_policy(arch, CFG)
+        stage = make_stages(arch)[0]
+        if with_strategy is None:
+            train_bc(policy, lambda: stage.batches(4), steps=3, progress=False)
+        else:
+            run_stage(with_strategy, 0, policy, stage, steps=3)
+        return policy.state_dict()
+
+    plain, via_strategy = trained(None), trained(strategy)
+    assert all(torch.equal(plain[k], via_strategy[k]) for k in plain)
+    if method == "lora":
+        partial_lora = make_strategy("lora", arch=arch, first_stage_full=False)
+        assert not partial_lora.first_stage_is_plain_bc()
+        other = trained(partial_lora)
+        assert not all(torch.equal(plain[k], other[k]) for k in plain)
+
+
 def test_cnav_resumed_buffer_samples_the_same(tmp_path):
     policy, _, strategy = cnav_after_first_stage()
     strategy.save(tmp_path / "s")

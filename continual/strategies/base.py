@@ -329,6 +329,13 @@ class Strategy:
     def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         """Subclass hook of `after_stage`."""
 
+    def first_stage_is_plain_bc(self) -> bool:
+        """Whether stage 0 trains exactly plain behaviour cloning (no teacher, buffer, adapter or frozen part:
+        the stage's own batches and no extra loss), so that a run may adopt another run's first stage
+        (`continual.runner.adopt_first_stage`). True for every method here but LoRA without
+        `first_stage_full`; a subclass that changes stage 0 must override it."""
+        return True
+
     # ---- memory report -------------------------------------------------------------------------------
     def memory_bytes(self) -> int:
         """Bytes of the data the method keeps between stages (buffer, stored trajectories); 0 by default."""

@@ -85,6 +85,10 @@ class LoRAStrategy(Strategy):
         """Whether adapters are injected (between `before_stage` and `after_stage` of a LoRA stage)."""
         return self._tuner is not None
 
+    def first_stage_is_plain_bc(self) -> bool:
+        """Stage 0 is plain BC only when it trains the whole model (`first_stage_full`), without adapters."""
+        return self.first_stage_full
+
     def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         check_lora_arch(policy.arch)
         if stage_index == 0 and self.first_stage_full:
