@@ -161,6 +161,28 @@ def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tu
     return per_category, means[0], means[1], means[2]
 
 
+def outcome_counts(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """How the episodes ended: successes, false stops (`stop` called away from the goal) and time-outs (never
+    stopped), with the false stops' mean geodesic distance to the goal and median step count. Why: SR alone
+    does not say whether a policy wanders or gives up early, which need different fixes."""
+    false_stops = [r for r in records if r.called_stop and not r.success]
+    distances = [r.distance_to_goal for r in false_stops if r.distance_to_goal is not None]
+    return {"episodes": len(records), "success": sum(r.success for r in records), "false_stop": len(false_stops),
+            "timeout": sum(not r.called_stop and not r.success for r in records),
+            "false_stop_mean_distance_m": float(np.mean(distances)) if distances else None,
+            "false_stop_median_steps": float(np.median([r.steps for r in false_stops])) if false_stops else None}
+
+
+def format_outcomes(counts: Mapping[str, Any]) -> str:
+    """One line of `outcome_counts`: "outcomes: 14 success, 32 false stops (4.9 m from the goal, ...), 29 ..."."""
+    text = f"outcomes: {counts['success']} success, {counts['false_stop']} false stops"
+    if counts["false_stop"]:
+        where = (f"{counts['false_stop_mean_distance_m']:.1f} m from the goal on average, "
+                 if counts["false_stop_mean_distance_m"] is not None else "")
+        text += f" ({where}median {counts['false_stop_median_steps']:.0f} steps)"
+    return text + f", {counts['timeout']} time-outs of {counts['episodes']} episodes"
+
+
 EVAL_HOUSE_RANGES = ("eval", "val", "train")  # what a policy may be evaluated on (pretrain houses: backbones only)
 
 
@@ -174,6 +196,7 @@ def format_table(result: EvalResult) -> str:
     for category, m in result.per_category.items():
         lines.append(f"{category:<18}{m['episodes']:>9}{m['sr']:>8.1f}{m['spl']:>8.1f}{m['soft_spl']:>9.1f}")
     lines.append(f"{'mean':<18}{len(result.episodes):>9}{result.sr:>8.1f}{result.spl:>8.1f}{result.soft_spl:>9.1f}")
+    lines.append(format_outcomes(outcome_counts(result.episodes)))
     rate = result.steps / result.seconds if result.seconds > 0 else float("nan")
     lines.append(f"{result.steps} steps in {result.seconds:.1f} s ({rate:.1f} steps/s, {result.workers} workers)")
     return "\n".join(lines)

@@ -22,7 +22,10 @@ def format_results_table(results: dict) -> str:
 
 
 def format_single_stage_table(summary: dict) -> str:
-    """One row per policy (the trained arch and the baselines): SR / SPL / SoftSPL overall and per category."""
+    """One row per policy (the trained arch and the baselines): SR / SPL / SoftSPL overall and per category,
+    then how each policy's episodes ended (`continual.evaluate.outcome_counts`)."""
+    from continual.evaluate import EpisodeRecord, format_outcomes, outcome_counts
+
     rows = summary["results"]
     cats = sorted({c for r in rows.values() for c in r["per_category"]})
     head = f"{'policy':<12} {'SR':>5} {'SPL':>5} {'SoftSPL':>7}  " + " ".join(f"{c[:10]:>10}" for c in cats)
@@ -34,4 +37,7 @@ def format_single_stage_table(summary: dict) -> str:
     for name, r in rows.items():
         per = " ".join(f"{_f(r['per_category'][c]['sr']):>10}" for c in cats)
         lines.append(f"{name:<12} {_f(r['sr'])} {_f(r['spl'])} {_f(r.get('soft_spl')):>7}  {per}")
+    for name, r in rows.items():
+        records = [EpisodeRecord(**e) for e in r.get("episodes", [])]
+        lines.append(f"{name:<12} {format_outcomes(outcome_counts(records))}")
     return "\n".join(lines)

@@ -193,3 +193,21 @@ def test_cli_errors_are_one_line(tmp_path, args, message):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+def test_outcome_counts_split_failures_into_false_stops_and_time_outs():
+    from continual.evaluate import EpisodeRecord, format_outcomes, outcome_counts
+
+    def record(success, called_stop, distance, steps):
+        return EpisodeRecord(episode_id="e", category="bed", house_seed=1, success=success, spl=0.0, soft_spl=0.0,
+                             steps=steps, distance_to_goal=distance, geodesic_distance=3.0, path_length=1.0,
+                             called_stop=called_stop)
+
+    records = [record(True, True, 0.5, 30), record(False, True, 2.0, 10), record(False, True, 4.0, 20),
+               record(False, True, None, 40), record(False, False, 6.0, 500)]
+    counts = outcome_counts(records)
+    assert (counts["success"], counts["false_stop"], counts["timeout"]) == (1, 3, 1)
+    assert counts["false_stop_mean_distance_m"] == 3.0 and counts["false_stop_median_steps"] == 20.0
+    assert format_outcomes(counts) == ("outcomes: 1 success, 3 false stops (3.0 m from the goal on average, "
+                                       "median 20 steps), 1 time-outs of 5 episodes")
+    assert outcome_counts([])["false_stop_mean_distance_m"] is None
