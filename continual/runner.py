@@ -120,6 +120,21 @@ def _write_json(path: Path, data: dict) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
+def config_mismatch(stored: dict, cfg: RunConfig, backbones_id: str | None, *, ignore: tuple[str, ...] = ()
+                    ) -> str | None:
+    """Why a run folder's `config.json` (`stored`) does not fit `cfg`, as the end of a sentence ("belongs to
+    another configuration (differs in: ...)" / "was trained with backbones ..."), or None when it fits.
+    Identity fields in `ignore` may differ; `backbones_id=None` skips the backbone check."""
+    mine = {k: v for k, v in cfg.identity().items() if k not in ignore}
+    theirs = {k: v for k, v in stored.get("identity", {}).items() if k not in ignore}
+    if mine != theirs:
+        diff = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
+        return f"belongs to another configuration (differs in: {', '.join(diff)})"
+    if backbones_id is not None and stored.get("backbones_id") != backbones_id:
+        return f"was trained with backbones {stored.get('backbones_id')}, not {backbones_id}"
+    return None
+
+
 def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: bool = True) -> Path:
     """The run folder; a new one gets `config.json` (identity, constants, backbone id), an existing one must
     match it. `backbones_id` (`agents.feature_cache.backbone_id`) catches a resume after the default weights
@@ -128,14 +143,9 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     run_dir = Path(cfg.out) / cfg.name()
     config_path = run_dir / "config.json"
     if config_path.exists():
-        stored = json.loads(config_path.read_text())
-        if stored.get("identity") != cfg.identity():
-            diff = sorted(k for k in cfg.identity() if stored.get("identity", {}).get(k) != cfg.identity()[k])
-            raise RunError(f"run folder {run_dir} belongs to another configuration (differs in: {', '.join(diff)}); "
-                           "use another --out or --run-name")
-        if backbones_id is not None and stored.get("backbones_id") != backbones_id:
-            raise RunError(f"run folder {run_dir} was trained with backbones {stored.get('backbones_id')}, not "
-                           f"{backbones_id}; use another --out or --run-name")
+        mismatch = config_mismatch(json.loads(config_path.read_text()), cfg, backbones_id)
+        if mismatch:
+            raise RunError(f"run folder {run_dir} {mismatch}; use another --out or --run-name")
     elif create:
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict(),
@@ -290,15 +300,9 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     if not config_path.exists() or not done_path.exists():
         raise RunError(f"first_stage_from {source}: not a run folder with a finished stage 1 "
                        f"(needs {config_path.name} and stage_1/done.json)")
-    stored = json.loads(config_path.read_text())
-    mine = {k: v for k, v in cfg.identity().items() if k not in FIRST_STAGE_FREE_FIELDS}
-    theirs = {k: v for k, v in stored.get("identity", {}).items() if k not in FIRST_STAGE_FREE_FIELDS}
-    if mine != theirs:
-        diff = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
-        raise RunError(f"first_stage_from {source} belongs to another configuration (differs in: {', '.join(diff)})")
-    if stored.get("backbones_id") != backbones_id:
-        raise RunError(f"first_stage_from {source} was trained with backbones {stored.get('backbones_id')}, "
-                       f"not {backbones_id}")
+    mismatch = config_mismatch(json.loads(config_path.read_text()), cfg, backbones_id, ignore=FIRST_STAGE_FREE_FIELDS)
+    if mismatch:
+        raise RunError(f"first_stage_from {source} {mismatch}")
     try:
         source_strategy = load_strategy(source / "stage_1" / "strategy")
     except (StrategyError, FileNotFoundError, OSError) as e:
