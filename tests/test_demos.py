@@ -298,6 +298,19 @@ def test_corrupt_or_truncated_stages_are_refused(reference, tmp_path, damage, me
     assert "\n" not in str(info.value)
 
 
+def test_demos_of_another_house_generator_version_are_refused_and_kept(reference, tmp_path):
+    """A stage recorded in houses an older generator built is refused from its manifest (never deleted)."""
+    _, stages = reference
+    copy = stage_dir("hm3d", "tiny", STAGES[0], tmp_path)
+    shutil.copytree(stages[STAGES[0]].directory, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["arguments"]["content_version"]["generator"] -= 1
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DemoError, match="collected with house / episode code versions .*remove that directory"):
+        load_stage("hm3d", "tiny", STAGES[0], tmp_path)
+    assert (copy / "buffer").is_dir()
+
+
 def test_script_prints_one_error_line_and_exits_2(data_root, capsys):
     """The script's own parsing and error path, run in this process (a subprocess would add ~10 s of imports)."""
     spec = importlib.util.spec_from_file_location("collect_demos_script", REPO / "scripts" / "collect_demos.py")

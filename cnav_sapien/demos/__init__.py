@@ -21,8 +21,18 @@ from .store import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, DemoStage, 
 def load_stage(split: str, preset: str, stage: int, root: str | Path | None = None, *, seed: int | None = None,
                noise: float | None = None, library: str | None = None) -> DemoStage:
     """The complete stage under `<root>/<split>/<preset>/stage_<stage>` (`root` defaults to data/demos);
-    `seed` / `noise` / `library`, when given, must match the collection's."""
-    return open_stage(stage_dir(split, preset, stage, root), dict(seed=seed, noise=noise, library=library))
+    `seed` / `noise` / `library`, when given, must match the collection's. Demonstrations recorded in houses of
+    another generator / geodesic / episode code version are refused (the houses they show no longer exist),
+    checked from the manifest alone: recomputing the episodes' digest would cost minutes."""
+    from cnav_sapien.episodes import content_version
+
+    directory = stage_dir(split, preset, stage, root)
+    demos = open_stage(directory, dict(seed=seed, noise=noise, library=library))
+    recorded = demos.manifest["arguments"].get("content_version")
+    if recorded != content_version():
+        raise DemoError(f"{directory} was collected with house / episode code versions {recorded}, not the current "
+                        f"{content_version()}; remove that directory to recollect it")
+    return demos
 
 
 __all__ = ["ID_KEYS", "NEXT_KEYS", "DemoError", "DemoNotFoundError", "DemoStage", "ExpertPolicy", "collect_demos",
