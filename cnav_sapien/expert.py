@@ -17,11 +17,8 @@ import math
 import numpy as np
 
 from .constants import LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
+from .geometry import wrap_angle as _wrap
 from .scenes.cache import House
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class ShortestPathExpert:

@@ -15,12 +15,11 @@ labels, tilt, goal) is unchanged. BEV maps cached from the original start keep t
 
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDictBase
 
 from cnav_sapien.constants import NO_PREV_ACTION
+from cnav_sapien.geometry import wrap_angle
 
 
 def restart_trajectory(trajectory: TensorDictBase, offset: int) -> TensorDictBase:
@@ -36,7 +35,7 @@ def restart_trajectory(trajectory: TensorDictBase, offset: int) -> TensorDictBas
     d = gps - gps[0]  # displacement in the old start frame (forward, left)
     c, s = torch.cos(theta), torch.sin(theta)
     out.set("gps", torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], dim=-1))
-    out.set("compass", torch.remainder(compass - theta + math.pi, 2 * math.pi) - math.pi)
+    out.set("compass", wrap_angle(compass - theta))
     prev = out.get("prev_action").clone()
     prev[0] = NO_PREV_ACTION
     out.set("prev_action", prev)

@@ -70,3 +70,14 @@ def test_batches_crop_with_the_given_probability():
     assert 8 <= int((lengths < 20).sum()) <= 32  # about half cropped (P(crop at 0) = 1/19 aside)
     with pytest.raises(ValueError, match="random_start"):
         TrajectoryBatches(trajectories, 4, random_start=1.5)
+
+
+def test_wrap_angle_is_one_formula_for_floats_and_tensors():
+    import math
+
+    from cnav_sapien.geometry import wrap_angle
+
+    angles = [-7.0, -math.pi, -0.5, 0.0, math.pi, 3.5, 12.0]
+    wrapped = wrap_angle(torch.tensor(angles, dtype=torch.float64))
+    assert torch.allclose(wrapped, torch.tensor([wrap_angle(a) for a in angles], dtype=torch.float64))
+    assert all(-math.pi <= w < math.pi for w in wrapped.tolist()) and wrap_angle(math.pi) == -math.pi

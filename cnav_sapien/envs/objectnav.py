@@ -30,6 +30,7 @@ from ..constants import (
 )
 from ..episodes import Episode, get_episodes, load_episode_file
 from ..expert import ShortestPathExpert
+from ..geometry import wrap_angle
 from ..presets import get_preset
 from ..robot import ROBOT_UID
 from ..scenes.cache import House, load_house
@@ -41,10 +42,6 @@ HOUSE_RANGES = ("train", "eval", "pretrain", "val")
 
 class EnvConfigError(ValueError):
     pass
-
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @register_env("CNavObjectNav-v1", max_episode_steps=NAV.max_episode_steps)
