@@ -4,7 +4,9 @@
 
 Every `<runs>/<run>/results.json` is read and validated; unfinished runs (no results.json) are left out.
 Besides the paper's columns it prints, per run, the numbers the continual quality bars talk about: SR on
-old categories per stage, forgetting and the memory of the strategy's buffer vs raw-trajectory replay.
+old categories per stage, forgetting and the memory of the strategy's buffer vs raw-trajectory replay, and
+then the issue-6 quality bars per arch, met / not met / not measured with their numbers
+(`continual.quality_bars`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def _f(v: float | None) -> str:
 
 def main(args: Args) -> None:
     from continual.benchmark_table import benchmark_table, find_results, write_benchmark_table
+    from continual.quality_bars import format_bars
     from continual.results import ResultsError
 
     results = find_results(args.runs)
@@ -49,6 +52,8 @@ def main(args: Args) -> None:
               f"| {' / '.join(_f(s['sr_new']) for s in stages)} "
               f"| {' / '.join(_f(s.get('soft_spl')) for s in stages)} "
               f"| {_f(d['forgetting'])} | {d['memory']['buffer_bytes']:,} | {d['memory']['raw_replay_bytes']:,} |")
+    print()
+    print(format_bars(results))
     if args.write:
         for path in write_benchmark_table(results, args.runs):
             print(f"written: {path}")

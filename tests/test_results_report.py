@@ -253,3 +253,31 @@ def test_runner_style_records(tmp_path):
     run.hyperparameters["out"] = tmp_path
     with pytest.raises(ResultsError, match="not JSON-serialisable"):
         save_results(tmp_path / "other", run)
+
+
+def test_quality_bars_verdicts_and_numbers():
+    """The issue-6 bars from made-up runs: each verdict follows its threshold, missing runs say so."""
+    from continual.quality_bars import MET, NOT_MEASURED, NOT_MET, continual_bars, episode_points, format_bars
+
+    finetune = make_run("finetune", scale=0.5)  # stage 1 SR 25.0, old SR after stage 2 15.0 (> half): no forgetting
+    cnav = make_run("cnav")  # old SR after stage 4 24.0
+    cnav.memory = Memory(buffer_bytes=1_000, raw_replay_bytes=60_000)
+    replay = make_run("replay", scale=1.1)  # old 26.4 > cnav's
+    no_kd = make_run("cnav", ablations=("no_kd",), scale=0.9)
+    uniform = make_run("cnav", ablations=("uniform",), scale=1.0)
+    bars = {b.claim.split(" (")[0].split(":")[0]: b for b in continual_bars([finetune, cnav, replay, no_kd, uniform],
+                                                                            "rnn")}
+    assert bars["finetune forgets"].status == NOT_MET and "stage-1 SR 25.0, old SR after stage 2 15.0" in \
+        bars["finetune forgets"].numbers
+    assert bars["cnav old SR at the last stage >= finetune's + 15"].status == NOT_MET  # 24.0 vs 12.0 + 15
+    assert bars["cnav old SR at the last stage >= replay's"].status == NOT_MET
+    assert "24.0 vs 26.4 after stage 4" in bars["cnav old SR at the last stage >= replay's"].numbers
+    assert bars["cnav buffer <= 1/50 of raw replay for the same p"].status == MET
+    assert bars["no_kd lowers Avg SR"].status == MET and bars["no_fr lowers Avg SR"].status == NOT_MEASURED
+    assert bars["lof sampling"].status == MET  # equal Avg SR: >= holds
+    assert episode_points(cnav, 3) == 100.0 / (10 * 5)  # 10 episodes per category, 5 old categories
+    forgetting = make_run("finetune")
+    forgetting.stages[1].sr_old = 10.0  # stage-1 SR 50.0, then 10.0 on the old categories: forgetting
+    assert continual_bars([forgetting], "rnn")[0].status == MET
+    assert all(b.status == NOT_MEASURED for b in continual_bars([], "rnn"))
+    assert format_bars([cnav]).startswith("Quality bars (rnn):\n- **")
