@@ -271,7 +271,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     results = RunResults(
         arch=cfg.arch, method=cfg.method, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
         stages=[StageResult.from_json(r) for r in stage_results], memory=memory, ablations=list(cfg.ablations),
-        stage_order=list(cfg.stage_order), hyperparameters={**cfg.identity(), "constants": constants_as_dict()},
+        stage_order=list(cfg.stage_order), hyperparameters={**cfg.identity(), "constants": constants_as_dict(),
+                                                            **_first_stage_provenance(run_dir)},
     ).finalize()
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
@@ -322,6 +323,13 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     shutil.copyfile(source / "stage_1" / "evaluation.json", stage_dir / "evaluation.json")
     _write_json(stage_dir / "done.json", {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)})
     return policy, result
+
+
+def _first_stage_provenance(run_dir: Path) -> dict:
+    """`{"first_stage_adopted_from": <run folder>}` when stage 1 was adopted (`stage_1/done.json` says so, also
+    after a resume without the flag), else {}: results.json and report.md then show where stage 1 came from."""
+    done = json.loads((run_dir / "stage_1" / "done.json").read_text())
+    return {"first_stage_adopted_from": done["adopted_from"]} if "adopted_from" in done else {}
 
 
 def _train_steps(cfg: RunConfig | SingleStageConfig, preset, epoch_batches: int) -> int:

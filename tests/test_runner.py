@@ -177,6 +177,10 @@ def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
     assert all(torch.equal(v, policy.state_dict()[k]) for k, v in source_state.items())
     assert strategy.completed == [0] and strategy.memory_bytes() > 0  # replay's own memory was filled here
     assert json.loads((stage_dir / "done.json").read_text())["adopted_from"] == str(source)
+    from continual.runner import _first_stage_provenance
+
+    assert _first_stage_provenance(tmp_path) == {"first_stage_adopted_from": str(source)}  # into results.json
+    assert _first_stage_provenance(source) == {} and "first_stage_adopted_from" not in results["hyperparameters"]
     other = validate(_cfg(tmp_path, method="replay", max_train_steps=3))
     with pytest.raises(RunError, match="belongs to another configuration .*max_train_steps"):
         adopt_first_stage(other, source, make_strategy("replay", arch=cfg.arch), data, tmp_path / "x",
