@@ -258,12 +258,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
-        stage_dir.mkdir(parents=True, exist_ok=True)
-        save_policy(stage_dir / "policy.pt", policy)
-        strategy.save(stage_dir / "strategy")
-        _write_json(stage_dir / "result.json", result)
-        _write_json(stage_dir / "evaluation.json", evaluation.to_json())
-        _write_json(stage_dir / "done.json", {"stage": stage, "index": k + 1})
+        save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), {"stage": stage, "index": k + 1})
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
     memory = strategy.memory_report()
@@ -277,6 +272,17 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+def save_stage(stage_dir: Path, policy, strategy, result: dict, evaluation: dict, done: dict) -> None:
+    """A finished stage's folder: policy, strategy state, result and evaluation, then `done.json` last (its
+    presence is what a resume trusts)."""
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    save_policy(stage_dir / "policy.pt", policy)
+    strategy.save(stage_dir / "strategy")
+    _write_json(stage_dir / "result.json", result)
+    _write_json(stage_dir / "evaluation.json", evaluation)
+    _write_json(stage_dir / "done.json", done)
 
 
 FIRST_STAGE_FREE_FIELDS = ("method", "ablations")
@@ -316,12 +322,9 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     strategy.before_stage(0, policy, data)
     strategy.after_stage(0, policy, data)
     result = json.loads((source / "stage_1" / "result.json").read_text())
-    stage_dir.mkdir(parents=True, exist_ok=True)
-    save_policy(stage_dir / "policy.pt", policy)
-    strategy.save(stage_dir / "strategy")
-    _write_json(stage_dir / "result.json", result)
-    shutil.copyfile(source / "stage_1" / "evaluation.json", stage_dir / "evaluation.json")
-    _write_json(stage_dir / "done.json", {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)})
+    evaluation = json.loads((source / "stage_1" / "evaluation.json").read_text())
+    save_stage(stage_dir, policy, strategy, result, evaluation,
+               {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)})
     return policy, result
 
 
