@@ -258,6 +258,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
+        result["train_terms"] = final_loss_terms(log["history"])
         save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), {"stage": stage, "index": k + 1})
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
@@ -272,6 +273,16 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+def final_loss_terms(history: list[dict], tail: float = 0.1) -> dict[str, float]:
+    """Each logged loss term (bc_loss, kd_loss, fr_loss, lwf_kl, loss) averaged over the last `tail` of the
+    training log: what the stage's objective was made of at the end (one batch's value is too noisy)."""
+    if not history:
+        return {}
+    last = history[-max(1, int(len(history) * tail)):]
+    keys = [k for k in last[-1] if k not in ("step", "lr")]
+    return {k: sum(h[k] for h in last if k in h) / sum(k in h for h in last) for k in keys}
 
 
 def save_stage(stage_dir: Path, policy, strategy, result: dict, evaluation: dict, done: dict) -> None:

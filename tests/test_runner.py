@@ -38,6 +38,18 @@ def test_tiny_run_writes_valid_results(finished_run):
     assert all(0 <= s["soft_spl"] <= 100 for s in results["stages"])  # soft SPL kept beside SR / SPL
     assert all("soft_spl" in c for c in results["stages"][3]["per_category"].values())
     assert (run_dir / "report.md").exists() and (run_dir / "sr_spl.png").exists()
+    terms = [s["train_terms"] for s in results["stages"]]  # what each stage's objective was made of
+    assert "bc_loss" in terms[0] and "fr_loss" not in terms[0] and {"kd_loss", "fr_loss"} <= set(terms[1])
+    assert terms[1]["loss"] >= terms[1]["bc_loss"]
+
+
+def test_final_loss_terms_average_the_tail_of_the_log():
+    from continual.runner import final_loss_terms
+
+    history = [{"step": i, "bc_loss": float(i), "loss": float(i), "lr": 0.1} for i in range(1, 21)]
+    history[-1]["fr_loss"] = 4.0
+    assert final_loss_terms(history) == {"bc_loss": 19.5, "loss": 19.5, "fr_loss": 4.0}
+    assert final_loss_terms([]) == {}
 
 
 def test_resume_continues_at_first_unfinished_stage(finished_run, capsys):
