@@ -57,11 +57,11 @@ def old_sr(runs: Sequence[RunResults], index: int) -> float | None:
     return None if not values or any(v is None for v in values) else _mean(values)
 
 
-def episode_points(run: RunResults, index: int, *, old: bool = True) -> float:
-    """SR points that one episode moves the (old-category) mean after stage `index`: 100 / (episodes of a
-    category x categories averaged), with the smallest category's episode count."""
+def episode_points(run: RunResults, index: int) -> float:
+    """SR points that one episode moves the old-category mean after stage `index`: 100 / (episodes of a
+    category x old categories), with the smallest category's episode count."""
     stage = run.stages[index]
-    names = [c for c in stage.categories if (c not in stage.new_categories) == old] if old else stage.categories
+    names = [c for c in stage.categories if c not in stage.new_categories]
     episodes = min(stage.per_category[c].episodes for c in names)
     return 100.0 / (max(episodes, 1) * len(names))
 

@@ -28,10 +28,10 @@ def load_stage(split: str, preset: str, stage: int, root: str | Path | None = No
 
     directory = stage_dir(split, preset, stage, root)
     demos = open_stage(directory, dict(seed=seed, noise=noise, library=library))
-    recorded = demos.manifest["arguments"].get("content_version")
-    if recorded != content_version():
+    recorded, current = demos.manifest["arguments"].get("content_version"), content_version()
+    if recorded != current:
         raise DemoError(f"{directory} was collected with house / episode code versions {recorded}, not the current "
-                        f"{content_version()}; remove that directory to recollect it")
+                        f"{current}; remove that directory to recollect it")
     return demos
 
 
