@@ -42,6 +42,11 @@ class NavConstants:
     robot_radius_m: float = 0.18
     robot_height_m: float = 1.0
     success_distance_m: float = 1.0
+    # Not the paper's: how close the shortest-path expert walks to the goal's footprint before it stops. An
+    # expert that stops as soon as it enters the 1.0 m region puts every demonstrated `stop` on that region's
+    # edge, so an imitating policy stops near the edge and misses by a few centimetres about as often as it
+    # succeeds (measured: 9 such stops beside 14 successes in 75 episodes); stopping 0.5 m inside leaves margin.
+    expert_stop_distance_m: float = 0.5
     max_episode_steps: int = 500
     image_size: int = 128
     depth_min_m: float = 0.0

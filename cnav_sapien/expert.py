@@ -3,10 +3,13 @@
 With exact actuation the effect of every action is known, so the expert runs a weighted A* search over
 poses reachable with move_forward / turn_left / turn_right (states hashed on 5 cm and 30 deg), with the
 geodesic distance field as its heuristic and the number of actions as cost; a refused (colliding) forward
-move is never planned. Once inside the goal region it turns to face the nearest instance of the goal
-category, levels the camera and issues `stop`. The plan is followed while the agent is where the plan says;
-anywhere else (after a noisy action) it replans, so DART-style noise (`noise`: probability of a random
-movement action) is recovered from. A plan is consistent, so there is no left-right thrashing.
+move is never planned. It walks into the *stop region* (navigable cells within `NAV.expert_stop_distance_m`
+= 0.5 m of the goal's footprint, the whole 1.0 m success region where those cannot be reached), turns to
+face the nearest instance of the goal category, levels the camera and issues `stop`: stopping half a metre
+inside the success region rather than on its edge gives the stops a policy imitates a margin. The plan is
+followed while the agent is where the plan says; anywhere else (after a noisy action) it replans, so
+DART-style noise (`noise`: probability of a random movement action) is recovered from. A plan is
+consistent, so there is no left-right thrashing.
 """
 
 from __future__ import annotations
@@ -20,13 +23,17 @@ from .constants import LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, STOP, TURN_LEFT, T
 from .geometry import wrap_angle as _wrap
 from .scenes.cache import House
 
+EXPERT_VERSION = 2  # bump when the expert's actions change (2: stops 0.5 m inside the success region)
+
 
 class ShortestPathExpert:
     """Expert for one episode: `act((x, y, yaw, tilt)) -> action id`."""
 
     def __init__(self, house: House, category: str, *, noise: float = 0.0, seed: int = 0,
-                 face_tolerance_deg: float = 20.0, heuristic_weight: float = 1.5, max_expansions: int = 60_000):
+                 face_tolerance_deg: float = 20.0, heuristic_weight: float = 1.5, max_expansions: int = 60_000,
+                 stop_distance_m: float = NAV.expert_stop_distance_m):
         self.house, self.category = house, category
+        self.stop_distance = stop_distance_m
         self.noise = noise
         self.rng = np.random.default_rng(seed)
         self.face_tolerance = math.radians(face_tolerance_deg)
@@ -65,9 +72,9 @@ class ShortestPathExpert:
         return [TURN_LEFT if err > 0 else TURN_RIGHT] * n
 
     def plan(self, x: float, y: float, yaw: float) -> list[int]:
-        """Movement actions that bring (x, y, yaw) into the goal region, then the facing turns."""
+        """Movement actions that bring (x, y, yaw) into the stop region, then the facing turns."""
         geo = self.house.geo
-        field = geo.distance_field(self.category)
+        field = geo.stop_distance_field(self.category, self.stop_distance)
         scale = 1.0 / NAV.forward_step_m
 
         def key(px: float, py: float, pyaw: float) -> tuple[int, int, int]:
@@ -85,7 +92,7 @@ class ShortestPathExpert:
         while frontier and expansions < self.max_expansions:
             _, g, _, pose = heapq.heappop(frontier)
             k = key(*pose)
-            if geo.in_goal_region(self.category, pose[0], pose[1]):
+            if self._in_stop_region(pose[0], pose[1]):
                 goal_key = k
                 break
             expansions += 1
@@ -111,6 +118,11 @@ class ShortestPathExpert:
         gx, gy, gyaw = poses[goal_key]
         return actions + self._facing_actions(gx, gy, gyaw)
 
+    def _in_stop_region(self, x: float, y: float) -> bool:
+        grid = self.house.geo.grid
+        i, j = grid.to_cell(x, y)
+        return grid.inside(i, j) and bool(self.house.geo.stop_region(self.category, self.stop_distance)[i, j])
+
     # ------------------------------------------------------------------ acting
     def optimal_action(self, pose: tuple[float, float, float, float]) -> int:
         x, y, yaw, tilt = pose
@@ -120,11 +132,13 @@ class ShortestPathExpert:
         on_plan = self._expected is not None and all(
             abs(a - b) < 1e-6 for a, b in zip(here, self._expected, strict=True))
         if not on_plan:
-            if self.house.geo.in_goal_region(self.category, x, y):
+            if self._in_stop_region(x, y):
                 self._plan = self._facing_actions(x, y, yaw)
             else:
                 self._plan = self.plan(x, y, yaw)
-                if not self._plan:  # unreachable from here: fall back to turning in place
+                if not self._plan and self.house.geo.in_goal_region(self.category, x, y):
+                    self._plan = self._facing_actions(x, y, yaw)  # no way further in: stop where it is
+                elif not self._plan:  # unreachable from here: fall back to turning in place
                     self._expected = None
                     return TURN_LEFT
         if not self._plan:

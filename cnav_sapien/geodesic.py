@@ -211,6 +211,8 @@ class GeodesicMap:
         self._open_graph: tuple | None = None  # graph of all non-wall cells, for goal regions
         self._fields: dict[str, np.ndarray] = {}
         self._regions: dict[str, np.ndarray] = {}
+        self._stop_regions: dict[tuple[str, float], np.ndarray] = {}
+        self._stop_fields: dict[tuple[str, float], np.ndarray] = {}
 
     @classmethod
     def from_spec(cls, spec: SceneSpec) -> GeodesicMap:
@@ -230,7 +232,31 @@ class GeodesicMap:
                 self._regions[category] = self._near(fp) & self.grid.navigable
         return self._regions[category]
 
-    def _near(self, mask: np.ndarray) -> np.ndarray:
+    def stop_region(self, category: str, within: float) -> np.ndarray:
+        """Navigable cells within `within` (<= success_distance) of a footprint of `category` that the
+        agent can reach, measured like `goal_region`; the whole goal region where none is reachable (an
+        object hemmed in by others), so the region where an expert stops is never empty when the goal is not."""
+        key = (category, round(float(within), 4))
+        if key not in self._stop_regions:
+            fp = self.grid.footprints.get(category)
+            region = self.goal_region(category)
+            if fp is not None and within < self.success_distance:
+                inner = self._near(fp, within) & region
+                reachable = np.isfinite(self.distance_field(category)) & inner
+                if reachable.any():
+                    region = reachable
+            self._stop_regions[key] = region
+        return self._stop_regions[key]
+
+    def stop_distance_field(self, category: str, within: float) -> np.ndarray:
+        """float32 [H, W] geodesic metres to `stop_region(category, within)` (inf where unreachable)."""
+        key = (category, round(float(within), 4))
+        if key not in self._stop_fields:
+            self._stop_fields[key] = self._field_to(self.stop_region(category, within))
+        return self._stop_fields[key]
+
+    def _near(self, mask: np.ndarray, within: float | None = None) -> np.ndarray:
+        within = self.success_distance if within is None else within
         if self._open_graph is None:
             self._open_graph = _grid_graph(~self.grid.walls)
         graph, idx = self._open_graph
@@ -238,21 +264,23 @@ class GeodesicMap:
         near = np.zeros(self.grid.shape, dtype=bool)
         if len(sources):
             d = dijkstra(graph, directed=False, indices=sources, min_only=True,
-                         limit=self.success_distance / self.grid.cell + 1e-6)
+                         limit=within / self.grid.cell + 1e-6)
             near[~self.grid.walls] = np.isfinite(d)
         return near
 
     def distance_field(self, category: str) -> np.ndarray:
         """float32 [H, W] geodesic metres to the goal region; inf where unreachable or not navigable."""
         if category not in self._fields:
-            region = self.goal_region(category)
-            out = np.full(self.grid.shape, np.inf, dtype=np.float32)
-            sources = self._idx[region]
-            if len(sources):
-                d = dijkstra(self._graph, directed=False, indices=sources, min_only=True)
-                out[self.grid.navigable] = d.astype(np.float32) * self.grid.cell
-            self._fields[category] = out
+            self._fields[category] = self._field_to(self.goal_region(category))
         return self._fields[category]
+
+    def _field_to(self, region: np.ndarray) -> np.ndarray:
+        out = np.full(self.grid.shape, np.inf, dtype=np.float32)
+        sources = self._idx[region]
+        if len(sources):
+            d = dijkstra(self._graph, directed=False, indices=sources, min_only=True)
+            out[self.grid.navigable] = d.astype(np.float32) * self.grid.cell
+        return out
 
     def point_distance_field(self, x: float, y: float) -> np.ndarray:
         """float32 [H, W] geodesic metres from the navigable cell under (x, y) (inf if not navigable)."""

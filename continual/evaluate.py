@@ -5,8 +5,11 @@ policy's *own* actions take it; only rolling it out in the simulator measures SR
 
 Per step, for every running episode: the frozen backbones encode the RGB-D frame (`encode_frames`),
 a `BevMapper` accumulates the egocentric map (bev arch), the step observations go into one TensorDict,
-`policy.act` returns logits and the action is their argmax (greedy decoding, as the paper evaluates; no
-sampling, so a deterministic policy gives the same episodes every run). An episode ends when the policy
+`policy.act` returns logits and the action is their argmax (`decoding="greedy"`, the default, as the paper
+evaluates) or, with `decoding="sample"`, a draw from softmax(logits / temperature) by a generator seeded with
+the episode's seed (so sampled episodes are reproducible too, whatever the grouping or number of workers;
+imitation-learned ObjectNav agents are often rolled out this way, e.g. Habitat-Web, because sampling breaks
+the loops and premature stops a greedy policy repeats). An episode ends when the policy
 calls `stop` or after `max_steps` actions. Episodes come from `get_episodes(split, stage, "eval", preset)`
 of the stages holding the requested categories, in file order (grouped by house).
 
@@ -126,6 +129,8 @@ class EvalResult:
     videos: list[str] = field(default_factory=list)
     topdowns: list[str] = field(default_factory=list)
     house_range: str = "eval"
+    decoding: str = "greedy"
+    temperature: float = 1.0
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -183,6 +188,7 @@ def format_outcomes(counts: Mapping[str, Any]) -> str:
     return text + f", {counts['timeout']} time-outs of {counts['episodes']} episodes"
 
 
+DECODINGS = ("greedy", "sample")  # how an action is chosen from the policy's logits
 EVAL_HOUSE_RANGES = ("eval", "val", "train")  # what a policy may be evaluated on (pretrain houses: backbones only)
 
 
@@ -191,7 +197,9 @@ def format_table(result: EvalResult) -> str:
     houses = {"eval": "unseen", "val": "VALIDATION (unseen, train furniture models)"}.get(
         result.house_range, "TRAIN (demonstration episodes)")
     lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} ({houses} houses, "
-             f"max {result.max_steps} steps)",
+             f"max {result.max_steps} steps"
+             + (f", sampled actions at temperature {result.temperature:g}" if result.decoding == "sample" else "")
+             + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():
         lines.append(f"{category:<18}{m['episodes']:>9}{m['sr']:>8.1f}{m['spl']:>8.1f}{m['soft_spl']:>9.1f}")
@@ -347,7 +355,8 @@ class EpisodeRunner:
 
     def __init__(self, policy: RolloutPolicy, backbones, *, episodes_path: str, image_size: int, preset: str,
                  split: str, library: str | None, batch_envs: int, max_steps: int,
-                 video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval"):
+                 video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
+                 decoding: str = "greedy", temperature: float = 1.0):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -355,6 +364,8 @@ class EpisodeRunner:
         self.policy = policy
         self.backbones = backbones
         self.max_steps = max_steps
+        self.decoding = decoding
+        self.temperature = float(temperature)
         self.needs_features = getattr(policy, "needs_features", True)
         self.needs_expert = getattr(policy, "needs_expert", False)
         self.bev = getattr(policy, "arch", None) == "bev"
@@ -403,6 +414,13 @@ class EpisodeRunner:
                                           torch.cat([o["tilt"] for o in obs]).reshape(n))
         return TensorDict(data, batch_size=[n]).to(self.device)
 
+    def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None) -> list[int]:
+        """One action per row: argmax, or a draw of row k by generator k (rows never share randomness)."""
+        if generators is None:
+            return logits.argmax(-1).tolist()
+        probs = torch.softmax(logits.detach().float().cpu() / self.temperature, dim=-1)
+        return [int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)]
+
     def run_group(self, indices: Sequence[int], episodes: Sequence[Episode], seeds: Sequence[int]
                   ) -> list[EpisodeRecord]:
         """Play episodes `indices` (positions in the env's episode file) together; one record each."""
@@ -413,6 +431,7 @@ class EpisodeRunner:
         obs = [env.reset(options={"episode_index": int(i)})[0] for env, i in zip(envs, indices, strict=True)]
         seeds_t = torch.tensor([s & 0x7FFF_FFFF_FFFF_FFFF for s in seeds], dtype=torch.int64)
         mapper = BevMapper(n) if self.bev else None
+        generators = [torch.Generator().manual_seed(int(s)) for s in seeds_t] if self.decoding == "sample" else None
         state = self.policy.initial_state(n)
         active = [True] * n
         steps = [0] * n
@@ -428,7 +447,7 @@ class EpisodeRunner:
             if logits.shape != (n, NUM_ACTIONS):
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
-            actions = logits.argmax(-1).tolist()
+            actions = self._choose(logits, generators)
             for k in rows:
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
                 steps[k] += 1
@@ -591,9 +610,9 @@ def evaluate_policy(
     stages: Sequence[int] | None = None, workers: int = 1, max_steps: int = NAV.max_episode_steps, seed: int = 0,
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
-    house_range: str = "eval",
+    house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0,
 ) -> EvalResult:
-    """Roll `policy` out greedily on the eval-house episodes of `categories` and return the metrics.
+    """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
     Args:
         policy: a `NavPolicy` (put in eval mode for the run) or any `RolloutPolicy` (baselines).
@@ -610,6 +629,8 @@ def evaluate_policy(
         house_range: "eval" (unseen houses: every reported number), "val" (unseen houses with the train
             furniture models: for choosing settings, and to tell new-house from new-model failures) or "train"
             (the demonstration episodes of the train houses: how well the policy fits its own data).
+        decoding: "greedy" (argmax, the default) or "sample" (softmax(logits / temperature), one generator
+            per episode seeded by its `episode_seed`); temperature: > 0, used by "sample" only.
     """
     from tqdm import tqdm
 
@@ -624,6 +645,7 @@ def evaluate_policy(
     _check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
+    check_decoding(decoding, temperature)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]
@@ -634,7 +656,8 @@ def evaluate_policy(
     runner_kwargs = dict(episodes_path=str(episodes_file), image_size=image_size, preset=preset, split=split,
                          library=library, batch_envs=min(batch_envs, len(episodes)), max_steps=max_steps,
                          video_dir=None if video_dir is None else str(video_dir),
-                         topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range)
+                         topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
+                         decoding=decoding, temperature=temperature)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()
@@ -661,7 +684,15 @@ def evaluate_policy(
         steps=sum(r.steps for r in ordered),
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
-        house_range=house_range)
+        house_range=house_range, decoding=decoding, temperature=float(temperature))
+
+
+def check_decoding(decoding: str, temperature: float) -> None:
+    """One-line refusal of an unknown decoding or a temperature that is not a positive finite number."""
+    if decoding not in DECODINGS:
+        raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
+    if not (math.isfinite(float(temperature)) and float(temperature) > 0):
+        raise EvaluationError(f"temperature must be > 0, got {temperature}")
 
 
 def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar) -> dict[int, EpisodeRecord]:

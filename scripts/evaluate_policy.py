@@ -58,6 +58,10 @@ class Args:
     """write <episode_id>.mp4 (RGB | depth) here"""
     topdown_dir: Path | None = None
     """write <episode_id>.png (top-down path) here"""
+    decoding: str = "greedy"
+    """greedy (argmax, the paper's) or sample (from softmax(logits / temperature), seeded per episode)"""
+    temperature: float = 1.0
+    """softmax temperature of --decoding sample"""
     out: Path | None = None
     """write the result JSON here"""
     json: bool = False
@@ -76,7 +80,7 @@ def main(args: Args) -> None:
         baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
         episodes_limit=args.episodes_limit, house_range=args.house_range, image_size=args.image_size,
-        library=args.library, seed=args.seed,
+        library=args.library, seed=args.seed, decoding=args.decoding, temperature=args.temperature,
         video_dir=args.video_dir, topdown_dir=args.topdown_dir, progress=args.progress and not args.json)
     print(json.dumps(result.to_json()) if args.json else format_table(result))
 

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import tyro
@@ -67,7 +68,7 @@ def run_expert(house: House, category: str, pose: tuple[float, float, float], ma
     for step in range(max_steps):
         a = expert.act((x, y, yaw, 0.0))
         if a == STOP:
-            return house.geo.in_goal_region(category, x, y), step + 1
+            return house.geo.in_goal_region(category, x, y), step + 1, (x, y)
         if a == MOVE_FORWARD:
             nx, ny = x + NAV.forward_step_m * math.cos(yaw), y + NAV.forward_step_m * math.sin(yaw)
             if house.geo.grid.segment_free(x, y, nx, ny):
@@ -77,7 +78,7 @@ def run_expert(house: House, category: str, pose: tuple[float, float, float], ma
             yaw = (yaw + turn + math.pi) % (2 * math.pi) - math.pi
         else:
             raise AssertionError(f"unexpected action {a} with a level camera")
-    return False, max_steps
+    return False, max_steps, None
 
 
 @pytest.mark.parametrize("spec, category, start", [
@@ -88,9 +89,22 @@ def test_expert_reaches_the_goal_in_hand_made_layouts(spec, category, start):
     house = House(spec, GeodesicMap(build_occupancy(spec)))
     d0 = house.geo.distance(category, start[0], start[1])
     assert math.isfinite(d0) and d0 > 1.0
-    success, steps = run_expert(house, category, start)
+    success, steps, stop_xy = run_expert(house, category, start)
     assert success
-    assert steps <= d0 / NAV.forward_step_m + 16  # about the shortest path plus the turns
+    assert steps <= (d0 + NAV.success_distance_m) / NAV.forward_step_m + 16  # about the shortest path + turns
+    inner = house.geo.stop_region(category, NAV.expert_stop_distance_m)
+    assert inner.sum() < house.geo.goal_region(category).sum() and not (inner & ~house.geo.goal_region(category)).any()
+    i, j = house.geo.grid.to_cell(*stop_xy)
+    assert inner[i, j]  # stopped 0.5 m inside the goal's footprint, not on the 1.0 m region's edge
+
+
+def test_stop_region_falls_back_to_the_goal_region_when_nothing_that_close_is_navigable():
+    spec = corridor_spec(length=6.0, category="toilet")
+    geo = GeodesicMap(build_occupancy(spec))
+    within = NAV.robot_radius_m / 4  # closer to the footprint than the robot's body allows
+    assert np.array_equal(geo.stop_region("toilet", within), geo.goal_region("toilet"))
+    assert np.array_equal(geo.stop_distance_field("toilet", within), geo.distance_field("toilet"))
+    assert np.array_equal(geo.stop_region("toilet", NAV.success_distance_m), geo.goal_region("toilet"))
 
 
 def test_expert_reaches_the_goal_in_generated_houses(data_root):
@@ -306,7 +320,7 @@ def test_demos_of_another_house_generator_version_are_refused_and_kept(reference
     manifest = json.loads((copy / "manifest.json").read_text())
     manifest["arguments"]["content_version"]["generator"] -= 1
     (copy / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(DemoError, match="collected with house / episode code versions .*remove that directory"):
+    with pytest.raises(DemoError, match="with house / episode / expert code versions .*remove that directory"):
         load_stage("hm3d", "tiny", STAGES[0], tmp_path)
     assert (copy / "buffer").is_dir()
 

@@ -84,6 +84,26 @@ def test_workers_equal_one_worker(backbones):
     assert one.per_category == two.per_category
 
 
+def test_sampled_decoding_is_seeded_per_episode(backbones):
+    """decoding="sample" draws each episode's actions from its own generator: the same episodes whatever the
+    batching or number of workers, other episodes for another seed, and not the greedy ones."""
+    policy = walking_policy("rnn")
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed", "toilet"], max_steps=10, episodes_limit=2,
+                  image_size=IMAGE, progress=False)
+    runs = [evaluate_policy(policy, backbones, decoding="sample", temperature=5.0, **kwargs, **extra)
+            for extra in ({"batch_envs": 1}, {"batch_envs": 3, "workers": 2}, {"batch_envs": 2, "seed": 7})]
+    greedy = evaluate_policy(policy, backbones, batch_envs=2, **kwargs)
+    episodes = [[(e.path_length, e.distance_to_goal) for e in r.episodes] for r in (*runs, greedy)]
+    assert episodes[0] == episodes[1]
+    assert episodes[0] != episodes[2] and episodes[0] != episodes[3]
+    assert runs[0].decoding == "sample" and runs[0].temperature == 5.0 and greedy.decoding == "greedy"
+    assert "sampled actions at temperature 5" in format_table(runs[0])
+    for bad, message in (({"decoding": "beam"}, "decoding must be one of greedy, sample"),
+                         ({"decoding": "sample", "temperature": 0.0}, "temperature must be > 0")):
+        with pytest.raises(EvaluationError, match=message):
+            evaluate_policy(policy, backbones, batch_envs=1, **kwargs, **bad)
+
+
 def test_baselines_run_and_do_not_depend_on_batching():
     kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=25, image_size=IMAGE,
                   progress=False, seed=3)

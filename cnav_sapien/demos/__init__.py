@@ -22,16 +22,17 @@ def load_stage(split: str, preset: str, stage: int, root: str | Path | None = No
                noise: float | None = None, library: str | None = None) -> DemoStage:
     """The complete stage under `<root>/<split>/<preset>/stage_<stage>` (`root` defaults to data/demos);
     `seed` / `noise` / `library`, when given, must match the collection's. Demonstrations recorded in houses of
-    another generator / geodesic / episode code version are refused (the houses they show no longer exist),
-    checked from the manifest alone: recomputing the episodes' digest would cost minutes."""
-    from cnav_sapien.episodes import content_version
+    another generator / geodesic / episode / expert code version are refused (the houses they show no longer
+    exist, or the expert acts differently), checked from the manifest alone: recomputing the episodes' digest
+    would cost minutes."""
+    from .collect import demo_content_version
 
     directory = stage_dir(split, preset, stage, root)
     demos = open_stage(directory, dict(seed=seed, noise=noise, library=library))
-    recorded, current = demos.manifest["arguments"].get("content_version"), content_version()
+    recorded, current = demos.manifest["arguments"].get("content_version"), demo_content_version()
     if recorded != current:
-        raise DemoError(f"{directory} was collected with house / episode code versions {recorded}, not the current "
-                        f"{current}; remove that directory to recollect it")
+        raise DemoError(f"{directory} was collected with house / episode / expert code versions {recorded}, not "
+                        f"the current {current}; remove that directory to recollect it")
     return demos
 
 

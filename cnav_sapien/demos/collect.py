@@ -117,6 +117,14 @@ def episodes_digest(episodes: Sequence[Episode]) -> str:
     return hashlib.sha256(json.dumps([e.to_json() for e in episodes], sort_keys=True).encode()).hexdigest()
 
 
+def demo_content_version() -> dict:
+    """What the recorded trajectories depend on beyond the collection arguments: the houses and episodes
+    (`content_version`) and the expert that acted in them; stages recorded under other versions are refused."""
+    from ..expert import EXPERT_VERSION
+
+    return {**content_version(), "expert": EXPERT_VERSION}
+
+
 def code_version() -> dict:
     versions = {name: importlib.metadata.version(name) for name in ("cnav-sapien", "torchrl", "mani-skill", "sapien")}
     return {"demos": DEMOS_VERSION, **versions}
@@ -273,7 +281,7 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
         episodes = get_episodes(split, stage, "train", preset, library=library)
         arguments = dict(split=split, preset=preset, stage=stage, seed=seed, noise=noise, library=library,
                          image_size=image_size, episodes_sha256=episodes_digest(episodes),
-                         content_version=content_version())
+                         content_version=demo_content_version())
         store = StageStore.open(stage_dir(split, preset, stage, root), arguments, code_version(), len(episodes))
         stores[stage] = store
         if not store.complete:

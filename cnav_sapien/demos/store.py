@@ -116,8 +116,8 @@ def _mismatch(directory: Path, stored: dict, wanted: dict) -> str | None:
     for key in keys:
         if stored.get(key) != wanted.get(key):
             if key in CONTENT_KEYS:
-                return (f"{directory} was collected from other episodes or houses (the episode files or the house "
-                        f"generator changed since); use another --out or remove that directory")
+                return (f"{directory} was collected from other episodes, houses or expert (the episode files, the "
+                        f"house generator or the expert changed since); use another --out or remove that directory")
             return (f"{directory} was collected with {key}={stored.get(key)!r} (asked: {key}={wanted.get(key)!r}); "
                     f"use another --out or remove that directory")
     return None
