@@ -166,13 +166,18 @@ def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tu
     return per_category, means[0], means[1], means[2]
 
 
+NEAR_MISS_M = 0.5  # a false stop this close to the goal region counts as a near miss
+
+
 def outcome_counts(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     """How the episodes ended: successes, false stops (`stop` called away from the goal) and time-outs (never
-    stopped), with the false stops' mean geodesic distance to the goal and median step count. Why: SR alone
-    does not say whether a policy wanders or gives up early, which need different fixes."""
+    stopped), with the false stops' mean geodesic distance to the goal and median step count, and the *near
+    misses*: false stops less than NEAR_MISS_M outside the goal region. Why: SR alone does not say whether a
+    policy wanders, gives up early or stops just short, which need different fixes."""
     false_stops = [r for r in records if r.called_stop and not r.success]
     distances = [r.distance_to_goal for r in false_stops if r.distance_to_goal is not None]
     return {"episodes": len(records), "success": sum(r.success for r in records), "false_stop": len(false_stops),
+            "near_miss": sum(d < NEAR_MISS_M for d in distances),
             "timeout": sum(not r.called_stop and not r.success for r in records),
             "false_stop_mean_distance_m": float(np.mean(distances)) if distances else None,
             "false_stop_median_steps": float(np.median([r.steps for r in false_stops])) if false_stops else None}
@@ -184,7 +189,8 @@ def format_outcomes(counts: Mapping[str, Any]) -> str:
     if counts["false_stop"]:
         where = (f"{counts['false_stop_mean_distance_m']:.1f} m from the goal on average, "
                  if counts["false_stop_mean_distance_m"] is not None else "")
-        text += f" ({where}median {counts['false_stop_median_steps']:.0f} steps)"
+        text += (f" ({where}median {counts['false_stop_median_steps']:.0f} steps; "
+                 f"{counts.get('near_miss', 0)} under {NEAR_MISS_M:g} m short)")
     return text + f", {counts['timeout']} time-outs of {counts['episodes']} episodes"
 
 

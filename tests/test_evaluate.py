@@ -224,10 +224,10 @@ def test_outcome_counts_split_failures_into_false_stops_and_time_outs():
                              called_stop=called_stop)
 
     records = [record(True, True, 0.5, 30), record(False, True, 2.0, 10), record(False, True, 4.0, 20),
-               record(False, True, None, 40), record(False, False, 6.0, 500)]
+               record(False, True, None, 40), record(False, False, 6.0, 500), record(False, True, 0.05, 30)]
     counts = outcome_counts(records)
-    assert (counts["success"], counts["false_stop"], counts["timeout"]) == (1, 3, 1)
-    assert counts["false_stop_mean_distance_m"] == 3.0 and counts["false_stop_median_steps"] == 20.0
-    assert format_outcomes(counts) == ("outcomes: 1 success, 3 false stops (3.0 m from the goal on average, "
-                                       "median 20 steps), 1 time-outs of 5 episodes")
+    assert (counts["success"], counts["false_stop"], counts["timeout"], counts["near_miss"]) == (1, 4, 1, 1)
+    assert math.isclose(counts["false_stop_mean_distance_m"], 6.05 / 3) and counts["false_stop_median_steps"] == 25.0
+    assert format_outcomes(counts) == ("outcomes: 1 success, 4 false stops (2.0 m from the goal on average, "
+                                       "median 25 steps; 1 under 0.5 m short), 1 time-outs of 6 episodes")
     assert outcome_counts([])["false_stop_mean_distance_m"] is None
