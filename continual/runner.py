@@ -29,6 +29,7 @@ from cnav_sapien.fileio import atomic_write_bytes
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
+from .evaluate import check_decoding
 from .stage_data import FeatureStageData
 from .strategies import load_strategy, make_strategy, parse_ablations
 
@@ -67,6 +68,8 @@ class RunConfig:
     torch_threads: int = 1  # 2 threads are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared
     policy_overrides: dict = field(default_factory=dict)
     first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
+    decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (continual.evaluate)
+    temperature: float = 1.0  # softmax temperature of decoding="sample"
 
     def name(self) -> str:
         if self.run_name:
@@ -83,6 +86,9 @@ class RunConfig:
             d.pop(k)
         d["ablations"] = list(d["ablations"])
         d["stage_order"] = list(d["stage_order"])
+        if d["decoding"] == "greedy":  # the default leaves no trace, so folders from before the option still fit
+            d.pop("decoding")
+            d.pop("temperature")
         return d
 
 
@@ -106,6 +112,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     preset = get_preset(cfg.preset)
     cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
     check_random_start(cfg.random_start)
+    check_decoding(cfg.decoding, cfg.temperature)
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -254,7 +261,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         evaluation = evaluate_policy(policy, backbones, split=cfg.split, preset=cfg.preset, categories=seen,
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
-                                     episodes_limit=cfg.eval_episodes_per_category, progress=progress)
+                                     episodes_limit=cfg.eval_episodes_per_category, progress=progress,
+                                     decoding=cfg.decoding, temperature=cfg.temperature)
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
@@ -400,6 +408,8 @@ class SingleStageConfig:
     baselines: bool = True
     torch_threads: int = 1
     policy_overrides: dict = field(default_factory=dict)
+    decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
+    temperature: float = 1.0
 
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
@@ -413,6 +423,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     if cfg.eval_house_range not in ("eval", "val"):
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
     check_random_start(cfg.random_start)
+    check_decoding(cfg.decoding, cfg.temperature)
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
@@ -435,7 +446,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   max_steps=preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
-    rows = {cfg.arch: evaluate_policy(policy, backbones, **kwargs)}
+    rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
+                                      **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
@@ -443,6 +455,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
                "demo_noise": run_cfg.demo_noise, "random_start": cfg.random_start,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
+               "decoding": cfg.decoding, "temperature": cfg.temperature,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}

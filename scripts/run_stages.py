@@ -58,6 +58,11 @@ class Args:
     first_stage_from: str | None = None
     """a run folder of the same configuration but another method whose finished stage 1 this run adopts
     instead of training it again (stage 1 is plain BC for every method); done.json records it"""
+    decoding: str = "greedy"
+    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
+    temperature), seeded per episode)"""
+    temperature: float = 1.0
+    """softmax temperature of --decoding sample"""
 
 
 def main(args: Args) -> None:
@@ -71,6 +76,7 @@ def main(args: Args) -> None:
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,
+                    decoding=args.decoding, temperature=args.temperature,
                     policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)
     print(format_results_table(results))

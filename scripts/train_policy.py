@@ -51,6 +51,11 @@ class Args:
     ones must have the same)"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
+    decoding: str = "greedy"
+    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
+    temperature), seeded per episode)"""
+    temperature: float = 1.0
+    """softmax temperature of --decoding sample"""
 
 
 def main(args: Args) -> None:
@@ -63,6 +68,7 @@ def main(args: Args) -> None:
         collect_workers=args.collect_workers, demo_noise=args.demo_noise, eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
+        decoding=args.decoding, temperature=args.temperature,
         policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
     print(format_single_stage_table(summary))
 

@@ -74,6 +74,16 @@ def test_resume_with_other_configuration_is_refused(finished_run):
         run_stages(other, progress=False)
 
 
+def test_sampled_decoding_is_part_of_the_identity_and_greedy_leaves_none(finished_run):
+    """A folder written before the decoding option (greedy) still resumes; a sampled run is another one."""
+    cfg, tmp, _ = finished_run
+    assert "decoding" not in cfg.identity() and "temperature" not in cfg.identity()
+    sampled = _cfg(tmp, decoding="sample", temperature=0.5)
+    assert sampled.identity()["decoding"] == "sample" and sampled.identity()["temperature"] == 0.5
+    with pytest.raises(RunError, match=r"belongs to another configuration \(differs in: decoding, temperature\)"):
+        run_stages(sampled, progress=False)
+
+
 def test_resume_with_other_backbones_is_refused(finished_run):
     """The identity says `backbones: null` (the default); the recorded backbone id catches changed weights."""
     cfg, _, _ = finished_run
@@ -98,6 +108,8 @@ def test_resume_with_other_backbones_is_refused(finished_run):
     (dict(stage_order=(1, 2, 2, 4)), "not a permutation"),
     (dict(arch="rnn", method="lora"), "rnn"),
     (dict(demo_noise=1.0), "demo_noise must be in"),
+    (dict(decoding="beam"), "decoding must be one of greedy, sample"),
+    (dict(decoding="sample", temperature=0.0), "temperature must be > 0"),
 ])
 def test_bad_configuration_is_one_clear_error(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message):
