@@ -96,10 +96,20 @@ def build_feature_cache(trajectories: Iterable[TensorDict], backbones: FrozenBac
     meta = {"format": CACHE_FORMAT, "backbone": backbone_id(backbones), "with_bev": with_bev,
             "frames": start, "trajectories": index, "source": source or {}}
     (tmp / "index.json").write_text(json.dumps(meta))
+    if _same_cache(out_dir, meta):  # another process built the same cache meanwhile and may be reading it
+        shutil.rmtree(tmp)
+        return out_dir
     if out_dir.exists():
         shutil.rmtree(out_dir)
     os.replace(tmp, out_dir)
     return out_dir
+
+
+def _same_cache(out_dir: Path, meta: dict) -> bool:
+    try:
+        return json.loads((out_dir / "index.json").read_text()) == meta
+    except (OSError, ValueError):
+        return False
 
 
 class FeatureCache:

@@ -39,3 +39,20 @@ def test_dart_demos_train_on_the_expert_action(tmp_path):
     assert noisy["prev_action"].tolist() == [NO_PREV_ACTION, *taken[:-1]]  # the input: what was done
     assert cache.trajectory(1)["action"].tolist() == clean and int(noisy["traj_id"][0]) == 7
     assert noisy["rgb_feat"].shape == (4, 16) and noisy["depth_feat"].shape == (4, 8)
+
+
+def test_rebuilding_an_identical_cache_leaves_the_one_in_use_in_place(tmp_path):
+    """Two runs that encode the same stage at once: the second keeps the first's files (which the first has
+    memory-mapped) instead of deleting them; a cache of other content is replaced."""
+    torch.manual_seed(0)
+    backbones = small_backbones(CONFIG).eval()
+    trajs = [_trajectory(1, [MOVE_FORWARD, STOP], [MOVE_FORWARD, STOP])]
+    build_feature_cache(trajs, backbones, tmp_path / "c", with_bev=False, source={"demos": "a"})
+    first = FeatureCache(tmp_path / "c")
+    inode = (tmp_path / "c" / "index.json").stat().st_ino
+    build_feature_cache(trajs, backbones, tmp_path / "c", with_bev=False, source={"demos": "a"})
+    assert (tmp_path / "c" / "index.json").stat().st_ino == inode
+    assert first.trajectory(0)["action"].tolist() == [MOVE_FORWARD, STOP]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]  # no temporary folder left behind
+    build_feature_cache(trajs, backbones, tmp_path / "c", with_bev=False, source={"demos": "b"})
+    assert FeatureCache(tmp_path / "c").meta["source"] == {"demos": "b"}
