@@ -119,9 +119,7 @@ class ShortestPathExpert:
         return actions + self._facing_actions(gx, gy, gyaw)
 
     def _in_stop_region(self, x: float, y: float) -> bool:
-        grid = self.house.geo.grid
-        i, j = grid.to_cell(x, y)
-        return grid.inside(i, j) and bool(self.house.geo.stop_region(self.category, self.stop_distance)[i, j])
+        return self.house.geo.in_stop_region(self.category, self.stop_distance, x, y)
 
     # ------------------------------------------------------------------ acting
     def optimal_action(self, pose: tuple[float, float, float, float]) -> int:

@@ -298,8 +298,14 @@ class GeodesicMap:
         return float(self.distance_field(category)[i, j])
 
     def in_goal_region(self, category: str, x: float, y: float) -> bool:
+        return self._holds(self.goal_region(category), x, y)
+
+    def in_stop_region(self, category: str, within: float, x: float, y: float) -> bool:
+        return self._holds(self.stop_region(category, within), x, y)
+
+    def _holds(self, region: np.ndarray, x: float, y: float) -> bool:
         i, j = self.grid.to_cell(x, y)
-        return self.grid.inside(i, j) and bool(self.goal_region(category)[i, j])
+        return self.grid.inside(i, j) and bool(region[i, j])
 
     def shortest_path(self, category: str, x: float, y: float) -> list[tuple[float, float]]:
         """Greedy descent of the distance field from (x, y): the cells of a shortest path, in world xy."""

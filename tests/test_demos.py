@@ -94,8 +94,8 @@ def test_expert_reaches_the_goal_in_hand_made_layouts(spec, category, start):
     assert steps <= (d0 + NAV.success_distance_m) / NAV.forward_step_m + 16  # about the shortest path + turns
     inner = house.geo.stop_region(category, NAV.expert_stop_distance_m)
     assert inner.sum() < house.geo.goal_region(category).sum() and not (inner & ~house.geo.goal_region(category)).any()
-    i, j = house.geo.grid.to_cell(*stop_xy)
-    assert inner[i, j]  # stopped 0.5 m inside the goal's footprint, not on the 1.0 m region's edge
+    # stopped within 0.5 m of the goal's footprint, not on the 1.0 m region's edge
+    assert house.geo.in_stop_region(category, NAV.expert_stop_distance_m, *stop_xy)
 
 
 def test_stop_region_falls_back_to_the_goal_region_when_nothing_that_close_is_navigable():
