@@ -45,7 +45,8 @@ class NavConstants:
     # Not the paper's: how close the shortest-path expert walks to the goal's footprint before it stops. An
     # expert that stops as soon as it enters the 1.0 m region puts every demonstrated `stop` on that region's
     # edge, so an imitating policy stops near the edge and misses by a few centimetres about as often as it
-    # succeeds (measured: 9 such stops beside 14 successes in 75 episodes); stopping 0.5 m inside leaves margin.
+    # succeeds (measured for bev: 8 stops under 0.5 m short beside 14 successes in 75 episodes); stopping
+    # 0.5 m inside leaves margin.
     expert_stop_distance_m: float = 0.5
     max_episode_steps: int = 500
     image_size: int = 128

@@ -252,7 +252,9 @@ class GeodesicMap:
         """float32 [H, W] geodesic metres to `stop_region(category, within)` (inf where unreachable)."""
         key = (category, round(float(within), 4))
         if key not in self._stop_fields:
-            self._stop_fields[key] = self._field_to(self.stop_region(category, within))
+            region = self.stop_region(category, within)
+            fallback = region is self.goal_region(category)  # the same region: reuse its field, no second Dijkstra
+            self._stop_fields[key] = self.distance_field(category) if fallback else self._field_to(region)
         return self._stop_fields[key]
 
     def _near(self, mask: np.ndarray, within: float | None = None) -> np.ndarray:
