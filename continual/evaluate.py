@@ -53,7 +53,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from cnav_sapien.constants import NAV, NUM_ACTIONS
+from cnav_sapien.constants import NAV, NUM_ACTIONS, STOP
 from cnav_sapien.episodes import Episode, get_episodes, save_episodes
 from cnav_sapien.splits import NUM_STAGES, check_category, check_split, split_categories, stage_categories
 
@@ -96,6 +96,9 @@ class EpisodeRecord:
     geodesic_distance: float
     path_length: float
     called_stop: bool
+    stop_prob: float | None = None
+    """softmax probability of `stop` (temperature 1) at the last action: how sure the policy was when it
+    stopped or timed out (None in records written before it was kept)"""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -131,6 +134,7 @@ class EvalResult:
     house_range: str = "eval"
     decoding: str = "greedy"
     temperature: float = 1.0
+    stop_threshold: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -205,6 +209,7 @@ def format_table(result: EvalResult) -> str:
     lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} ({houses} houses, "
              f"max {result.max_steps} steps"
              + (f", sampled actions at temperature {result.temperature:g}" if result.decoding == "sample" else "")
+             + (f", stop only at p(stop) >= {result.stop_threshold:g}" if result.stop_threshold > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():
@@ -362,7 +367,7 @@ class EpisodeRunner:
     def __init__(self, policy: RolloutPolicy, backbones, *, episodes_path: str, image_size: int, preset: str,
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
-                 decoding: str = "greedy", temperature: float = 1.0):
+                 decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -372,6 +377,7 @@ class EpisodeRunner:
         self.max_steps = max_steps
         self.decoding = decoding
         self.temperature = float(temperature)
+        self.stop_threshold = float(stop_threshold)
         self.needs_features = getattr(policy, "needs_features", True)
         self.needs_expert = getattr(policy, "needs_expert", False)
         self.bev = getattr(policy, "arch", None) == "bev"
@@ -420,12 +426,20 @@ class EpisodeRunner:
                                           torch.cat([o["tilt"] for o in obs]).reshape(n))
         return TensorDict(data, batch_size=[n]).to(self.device)
 
-    def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None) -> list[int]:
-        """One action per row: argmax, or a draw of row k by generator k (rows never share randomness)."""
+    def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None
+                ) -> tuple[list[int], list[float]]:
+        """One action per row: argmax, or a draw of row k by generator k (rows never share randomness); and
+        each row's p(stop). Rows whose p(stop) is under `stop_threshold` choose among the other actions."""
+        logits = logits.detach().float().cpu()
+        stop_probs = torch.softmax(logits, dim=-1)[:, STOP]
+        if self.stop_threshold > 0:
+            logits = logits.clone()
+            logits[stop_probs < self.stop_threshold, STOP] = -math.inf
         if generators is None:
-            return logits.argmax(-1).tolist()
-        probs = torch.softmax(logits.detach().float().cpu() / self.temperature, dim=-1)
-        return [int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)]
+            return logits.argmax(-1).tolist(), stop_probs.tolist()
+        probs = torch.softmax(logits / self.temperature, dim=-1)
+        return ([int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)],
+                stop_probs.tolist())
 
     def run_group(self, indices: Sequence[int], episodes: Sequence[Episode], seeds: Sequence[int]
                   ) -> list[EpisodeRecord]:
@@ -441,6 +455,7 @@ class EpisodeRunner:
         state = self.policy.initial_state(n)
         active = [True] * n
         steps = [0] * n
+        stop_probs = [0.0] * n
         infos: list[dict | None] = [None] * n
         poses = [[env.unwrapped.agent_pose[:2]] for env in envs]
         frames = [[_video_frame(o["rgb"][0].numpy(), o["depth"][0].numpy())] for o in obs] if self.video_dir else None
@@ -453,10 +468,11 @@ class EpisodeRunner:
             if logits.shape != (n, NUM_ACTIONS):
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
-            actions = self._choose(logits, generators)
+            actions, p_stop = self._choose(logits, generators)
             for k in rows:
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
                 steps[k] += 1
+                stop_probs[k] = p_stop[k]
                 poses[k].append(envs[k].unwrapped.agent_pose[:2])
                 if frames is not None:
                     frames[k].append(_video_frame(obs[k]["rgb"][0].numpy(), obs[k]["depth"][0].numpy()))
@@ -472,7 +488,7 @@ class EpisodeRunner:
                 success=bool(info["success"][0]), spl=float(info["spl"][0]), soft_spl=float(info["soft_spl"][0]),
                 steps=steps[k], distance_to_goal=d if math.isfinite(d) else None,
                 geodesic_distance=float(episode.geodesic_distance), path_length=float(info["path_length"][0]),
-                called_stop=bool(info["called_stop"][0]))
+                called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k])
             records.append(record)
             if frames is not None:
                 write_video(self.video_dir / f"{episode.episode_id}.mp4", frames[k])
@@ -616,7 +632,7 @@ def evaluate_policy(
     stages: Sequence[int] | None = None, workers: int = 1, max_steps: int = NAV.max_episode_steps, seed: int = 0,
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
-    house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0,
+    house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
 ) -> EvalResult:
     """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
@@ -637,6 +653,8 @@ def evaluate_policy(
             (the demonstration episodes of the train houses: how well the policy fits its own data).
         decoding: "greedy" (argmax, the default) or "sample" (softmax(logits / temperature), one generator
             per episode seeded by its `episode_seed`); temperature: > 0, used by "sample" only.
+        stop_threshold: in [0, 1): `stop` is only taken where its probability (softmax at temperature 1) is at
+            least this; elsewhere the best (or a sampled) other action. 0 (the default) never overrides.
     """
     from tqdm import tqdm
 
@@ -651,7 +669,7 @@ def evaluate_policy(
     _check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
-    check_decoding(decoding, temperature)
+    check_decoding(decoding, temperature, stop_threshold)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]
@@ -663,7 +681,7 @@ def evaluate_policy(
                          library=library, batch_envs=min(batch_envs, len(episodes)), max_steps=max_steps,
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
-                         decoding=decoding, temperature=temperature)
+                         decoding=decoding, temperature=temperature, stop_threshold=stop_threshold)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()
@@ -690,15 +708,19 @@ def evaluate_policy(
         steps=sum(r.steps for r in ordered),
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
-        house_range=house_range, decoding=decoding, temperature=float(temperature))
+        house_range=house_range, decoding=decoding, temperature=float(temperature),
+        stop_threshold=float(stop_threshold))
 
 
-def check_decoding(decoding: str, temperature: float) -> None:
-    """One-line refusal of an unknown decoding or a temperature that is not a positive finite number."""
+def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0) -> None:
+    """One-line refusal of an unknown decoding, a temperature that is not a positive finite number or a stop
+    threshold outside [0, 1)."""
     if decoding not in DECODINGS:
         raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
     if not (math.isfinite(float(temperature)) and float(temperature) > 0):
         raise EvaluationError(f"temperature must be > 0, got {temperature}")
+    if not 0.0 <= float(stop_threshold) < 1.0:
+        raise EvaluationError(f"stop threshold must be in [0, 1), got {stop_threshold}")
 
 
 def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar) -> dict[int, EpisodeRecord]:

@@ -70,6 +70,7 @@ class RunConfig:
     first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
     decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (continual.evaluate)
     temperature: float = 1.0  # softmax temperature of decoding="sample"
+    stop_threshold: float = 0.0  # evaluation takes `stop` only at p(stop) >= this (0: never overrides)
 
     def name(self) -> str:
         if self.run_name:
@@ -89,6 +90,8 @@ class RunConfig:
         if d["decoding"] == "greedy":  # the default leaves no trace, so folders from before the option still fit
             d.pop("decoding")
             d.pop("temperature")
+        if d["stop_threshold"] == 0.0:  # likewise
+            d.pop("stop_threshold")
         return d
 
 
@@ -112,7 +115,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     preset = get_preset(cfg.preset)
     cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
     check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature)
+    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -262,7 +265,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress,
-                                     decoding=cfg.decoding, temperature=cfg.temperature)
+                                     decoding=cfg.decoding, temperature=cfg.temperature,
+                                     stop_threshold=cfg.stop_threshold)
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
@@ -410,6 +414,7 @@ class SingleStageConfig:
     policy_overrides: dict = field(default_factory=dict)
     decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
     temperature: float = 1.0
+    stop_threshold: float = 0.0
 
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
@@ -423,7 +428,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     if cfg.eval_house_range not in ("eval", "val"):
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
     check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature)
+    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
@@ -447,7 +452,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
     rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
-                                      **kwargs)}
+                                      stop_threshold=cfg.stop_threshold, **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
@@ -455,7 +460,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
                "demo_noise": run_cfg.demo_noise, "random_start": cfg.random_start,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
-               "decoding": cfg.decoding, "temperature": cfg.temperature,
+               "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}

@@ -62,6 +62,8 @@ class Args:
     """greedy (argmax, the paper's) or sample (from softmax(logits / temperature), seeded per episode)"""
     temperature: float = 1.0
     """softmax temperature of --decoding sample"""
+    stop_threshold: float = 0.0
+    """take stop only where its probability is at least this (0: never override; choose it on --house-range val)"""
     out: Path | None = None
     """write the result JSON here"""
     json: bool = False
@@ -81,7 +83,8 @@ def main(args: Args) -> None:
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
         episodes_limit=args.episodes_limit, house_range=args.house_range, image_size=args.image_size,
         library=args.library, seed=args.seed, decoding=args.decoding, temperature=args.temperature,
-        video_dir=args.video_dir, topdown_dir=args.topdown_dir, progress=args.progress and not args.json)
+        stop_threshold=args.stop_threshold, video_dir=args.video_dir, topdown_dir=args.topdown_dir,
+        progress=args.progress and not args.json)
     print(json.dumps(result.to_json()) if args.json else format_table(result))
 
 

@@ -63,6 +63,8 @@ class Args:
     temperature), seeded per episode)"""
     temperature: float = 1.0
     """softmax temperature of --decoding sample"""
+    stop_threshold: float = 0.0
+    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
@@ -76,7 +78,7 @@ def main(args: Args) -> None:
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,
-                    decoding=args.decoding, temperature=args.temperature,
+                    decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
                     policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
     results = run_stages(cfg)
     print(format_results_table(results))

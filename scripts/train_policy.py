@@ -56,6 +56,8 @@ class Args:
     temperature), seeded per episode)"""
     temperature: float = 1.0
     """softmax temperature of --decoding sample"""
+    stop_threshold: float = 0.0
+    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
@@ -68,7 +70,7 @@ def main(args: Args) -> None:
         collect_workers=args.collect_workers, demo_noise=args.demo_noise, eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
-        decoding=args.decoding, temperature=args.temperature,
+        decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
         policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
     print(format_single_stage_table(summary))
 

@@ -104,6 +104,25 @@ def test_sampled_decoding_is_seeded_per_episode(backbones):
             evaluate_policy(policy, backbones, batch_envs=1, **kwargs, **bad)
 
 
+def test_stop_threshold_overrides_unsure_stops(backbones):
+    """A policy that prefers `stop` ends at its first action, with p(stop) recorded; a stop threshold above
+    that probability makes it choose another action and walk to max_steps; a bad threshold is one line."""
+    torch.manual_seed(1)
+    policy = make_policy("transformer", TINY_POLICY)
+    with torch.no_grad():
+        policy.decoder.head.bias[STOP] = 4.0  # stop is the argmax, p(stop) about 0.9 but never 1
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=6, episodes_limit=2, image_size=IMAGE,
+                  progress=False, batch_envs=2)
+    free = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == 1 and 0.5 < e.stop_prob < 0.9999 for e in free.episodes)
+    held = evaluate_policy(policy, backbones, stop_threshold=0.9999, **kwargs)
+    assert all(not e.called_stop and e.steps == 6 and e.stop_prob < 0.9999 for e in held.episodes)
+    assert held.stop_threshold == 0.9999 and "stop only at p(stop) >= 0.9999" in format_table(held)
+    for bad in (-0.1, 1.0):
+        with pytest.raises(EvaluationError, match=r"stop threshold must be in \[0, 1\)"):
+            evaluate_policy(policy, backbones, stop_threshold=bad, **kwargs)
+
+
 def test_baselines_run_and_do_not_depend_on_batching():
     kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=25, image_size=IMAGE,
                   progress=False, seed=3)

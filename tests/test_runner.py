@@ -82,6 +82,9 @@ def test_sampled_decoding_is_part_of_the_identity_and_greedy_leaves_none(finishe
     assert sampled.identity()["decoding"] == "sample" and sampled.identity()["temperature"] == 0.5
     with pytest.raises(RunError, match=r"belongs to another configuration \(differs in: decoding, temperature\)"):
         run_stages(sampled, progress=False)
+    assert "stop_threshold" not in cfg.identity()
+    with pytest.raises(RunError, match=r"belongs to another configuration \(differs in: stop_threshold\)"):
+        run_stages(_cfg(tmp, stop_threshold=0.5), progress=False)
 
 
 def test_resume_with_other_backbones_is_refused(finished_run):
@@ -110,6 +113,7 @@ def test_resume_with_other_backbones_is_refused(finished_run):
     (dict(demo_noise=1.0), "demo_noise must be in"),
     (dict(decoding="beam"), "decoding must be one of greedy, sample"),
     (dict(decoding="sample", temperature=0.0), "temperature must be > 0"),
+    (dict(stop_threshold=1.0), r"stop threshold must be in \[0, 1\)"),
 ])
 def test_bad_configuration_is_one_clear_error(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message):
