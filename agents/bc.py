@@ -58,6 +58,27 @@ def bc_loss(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor,
     return (per_step.sum(1)[rows] / lengths[rows]).mean()
 
 
+def progress_targets(mask: torch.Tensor, horizon: float) -> torch.Tensor:
+    """Goal proximity [B, T] of whole (right-padded) trajectories: exp(-(steps left until the final `stop`) /
+    horizon), 1 at the stop frame; 0 on padding. Rows must end at their trajectory's stop (as
+    `continual.strategies.base.TrajectoryBatches` gives them: a random start crops the front only)."""
+    mask = mask.bool()
+    lengths = mask.sum(1, keepdim=True)
+    t = torch.arange(mask.shape[1], device=mask.device).unsqueeze(0)
+    steps_left = (lengths - 1 - t).clamp(min=0).float()
+    return torch.exp(-steps_left / horizon) * mask.float()
+
+
+def progress_loss(progress_logit: torch.Tensor, mask: torch.Tensor, horizon: float) -> torch.Tensor:
+    """Binary cross-entropy of the proximity head against `progress_targets`, averaged over valid steps."""
+    mask = mask.bool()
+    if not mask.any():
+        return progress_logit.sum() * 0.0
+    targets = progress_targets(mask, horizon)
+    bce = F.binary_cross_entropy_with_logits(progress_logit.float(), targets, reduction="none")
+    return bce[mask].mean()
+
+
 def make_optimizer(policy: NavPolicy, *, lr: float | None = None, weight_decay: float | None = None
                    ) -> torch.optim.AdamW:
     """AdamW over the trainable parameters; defaults: the paper's lr (LLM: 1e-4, weight decay 0.1)."""
@@ -118,7 +139,8 @@ def train_bc(
     """Behaviour-clone `policy` on batches from `dataloader_fn()` (called again for every epoch).
 
     Give `steps`, or `epochs` with a sized iterable. `extra_loss(policy, batch, out)` -> (loss, logs) is
-    added to the BC loss (`out` is `policy(batch)`: features and logits); continual strategies put their
+    added to the BC loss (`out` is `policy(batch)`: features and logits), and so is `config.progress_loss` times
+    `progress_loss` where the policy has a proximity head; continual strategies put their
     distillation / replay terms there. Every `log_every` steps `on_log` receives the running logs.
     Returns {"steps", "seconds", "steps_per_second", "final": last logs, "history": [logs ...]}.
     """
@@ -140,6 +162,10 @@ def train_bc(
         out = policy(batch)
         loss = bc_loss(out["logits"], batch["action"], batch["mask"], gamma)
         logs = {"bc_loss": loss.item()}
+        if "progress_logit" in out:
+            aux = progress_loss(out["progress_logit"], batch["mask"], policy.config.progress_horizon)
+            loss = loss + policy.config.progress_loss * aux
+            logs["progress_loss"] = aux.item()
         if extra_loss is not None:
             extra, extra_logs = extra_loss(policy, batch, out)
             loss = loss + extra

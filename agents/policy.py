@@ -74,6 +74,10 @@ class PolicyConfig:
     llm_intermediate: int = 688
     tokenizer_path: str | None = None
     """tokenizer of the small LLM; None: the shipped assets/tokenizer/"""
+    progress_loss: float = 0.0
+    """weight of the auxiliary goal-proximity loss (`agents.bc.progress_loss`; 0: off, the paper's objective)"""
+    progress_horizon: float = 5.0
+    """steps over which the proximity target exp(-steps_to_stop / horizon) decays"""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -110,6 +114,13 @@ class NavPolicy(nn.Module):
         self.config = config
         self.encoder = encoder
         self.decoder = decoder
+        if config.progress_loss < 0 or config.progress_horizon <= 0:
+            raise PolicyError(f"progress_loss must be >= 0 and progress_horizon > 0 (got {config.progress_loss}, "
+                              f"{config.progress_horizon})")
+        # Why a proximity head: a demonstration has one `stop` label but a proximity target at every frame, so
+        # the encoder learns from all frames what "the goal is near" looks like; rollouts never read the head.
+        self.progress_head = (nn.Sequential(nn.Linear(encoder.out_dim, 128), nn.ReLU(), nn.Linear(128, 1))
+                              if config.progress_loss > 0 else None)
 
     @property
     def feature_dim(self) -> int:
@@ -124,8 +135,12 @@ class NavPolicy(nn.Module):
         return self.decoder(features, batch)
 
     def forward(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """{"features", "logits"} and, with `progress_loss` > 0, "progress_logit" [B, T] (goal proximity)."""
         features = self.encode(batch)
-        return {"features": features, "logits": self.decode(features, batch)}
+        out = {"features": features, "logits": self.decode(features, batch)}
+        if self.progress_head is not None:
+            out["progress_logit"] = self.progress_head(features.float()).squeeze(-1)
+        return out
 
     def initial_state(self, batch_size: int) -> object:
         """The decoder state at the start of `batch_size` episodes (opaque; pass it back to `act`)."""

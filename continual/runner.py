@@ -95,6 +95,13 @@ class RunConfig:
         return d
 
 
+def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0) -> dict:
+    """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults (so a
+    run without them keeps the identity of run folders written before the options existed)."""
+    given = {"feature_dropout": feature_dropout, "progress_loss": progress_loss}
+    return {k: v for k, v in given.items() if v}
+
+
 def resolve_demo_noise(noise: float | None, preset) -> float:
     """The run's DART noise: the preset's unless given; in [0, 1)."""
     noise = preset.demo_noise if noise is None else float(noise)

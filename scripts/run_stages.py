@@ -50,6 +50,8 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
+    progress_loss: float = 0.0
+    """weight of an auxiliary goal-proximity loss on the encoder's features (0: off, the paper's objective)"""
     demo_noise: float | None = None
     """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
     ones must have the same)"""
@@ -68,7 +70,7 @@ class Args:
 
 
 def main(args: Args) -> None:
-    from continual.runner import RunConfig, run_stages
+    from continual.runner import RunConfig, policy_overrides, run_stages
     from continual.tables import format_results_table
 
     cfg = RunConfig(arch=args.arch, method=args.method, ablations=args.ablation, split=args.split,
@@ -79,7 +81,8 @@ def main(args: Args) -> None:
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,
                     decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
-                    policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {})
+                    policy_overrides=policy_overrides(feature_dropout=args.feature_dropout,
+                                                     progress_loss=args.progress_loss))
     results = run_stages(cfg)
     print(format_results_table(results))
 

@@ -46,6 +46,8 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     feature_dropout: float = 0.0
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
+    progress_loss: float = 0.0
+    """weight of an auxiliary goal-proximity loss on the encoder's features (0: off, the paper's objective)"""
     demo_noise: float | None = None
     """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
     ones must have the same)"""
@@ -61,7 +63,7 @@ class Args:
 
 
 def main(args: Args) -> None:
-    from continual.runner import SingleStageConfig, train_single_stage
+    from continual.runner import SingleStageConfig, policy_overrides, train_single_stage
     from continual.tables import format_single_stage_table
 
     summary = train_single_stage(SingleStageConfig(
@@ -71,7 +73,7 @@ def main(args: Args) -> None:
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
         decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
-        policy_overrides={"feature_dropout": args.feature_dropout} if args.feature_dropout else {}))
+        policy_overrides=policy_overrides(feature_dropout=args.feature_dropout, progress_loss=args.progress_loss)))
     print(format_single_stage_table(summary))
 
 

@@ -13,6 +13,8 @@ from agents.bc import (
     inflection_weights,
     load_policy,
     make_optimizer,
+    progress_loss,
+    progress_targets,
     save_policy,
     train_bc,
     warmup_linear_decay,
@@ -113,6 +115,40 @@ def test_extra_loss_hook_and_logs():
     assert result["steps"] == 5 and len(seen) == 5
     assert {"bc_loss", "penalty", "loss", "lr"} <= set(result["final"])
     assert result["final"]["loss"] == pytest.approx(result["final"]["bc_loss"] + 0.1 * result["final"]["penalty"])
+
+
+def test_progress_targets_by_hand():
+    """exp(-steps left until the last valid step / horizon), 0 on padding."""
+    mask = torch.tensor([[True, True, True, False], [True, True, True, True]])
+    got = progress_targets(mask, horizon=2.0)
+    want = torch.tensor([[math.exp(-1.0), math.exp(-0.5), 1.0, 0.0],
+                         [math.exp(-1.5), math.exp(-1.0), math.exp(-0.5), 1.0]])
+    torch.testing.assert_close(got, want)
+    logit = torch.zeros(2, 4)
+    bce = -(want * math.log(0.5) + (1 - want) * math.log(0.5))  # BCE at p = 0.5 is log 2 whatever the target
+    assert progress_loss(logit, mask, 2.0).item() == pytest.approx(bce[mask].mean().item())
+    assert progress_loss(logit, torch.zeros_like(mask), 2.0).item() == 0.0
+
+
+def test_progress_head_trains_and_round_trips(tmp_path):
+    """With progress_loss > 0 the policy gets a proximity head, its loss is added to BC and logged, it falls
+    while training, and a checkpoint restores it; a negative weight is one clear error."""
+    cfg = PolicyConfig(**{**TINY.to_dict(), "progress_loss": 0.5})
+    torch.manual_seed(0)
+    policy = make_policy("rnn", cfg)
+    data = [random_batch("rnn", cfg, batch_size=8, steps=12, seed=s, lengths=torch.randint(4, 13, (8,)))
+            for s in range(4)]
+    seen = []
+    result = train_bc(policy, lambda: data, steps=60, lr=3e-3, progress=False, log_every=1, on_log=seen.append)
+    final = result["final"]
+    assert final["loss"] == pytest.approx(final["bc_loss"] + 0.5 * final["progress_loss"])
+    assert seen[-1]["progress_loss"] < seen[0]["progress_loss"]
+    assert "progress_logit" not in make_policy("rnn", TINY)(data[0])
+    loaded = load_policy(save_policy(tmp_path / "p.pt", policy.eval(), cfg), "rnn").eval()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(data[0])["progress_logit"], policy(data[0])["progress_logit"])
+    with pytest.raises(ValueError, match="progress_loss must be >= 0"):
+        make_policy("rnn", PolicyConfig(**{**TINY.to_dict(), "progress_loss": -1.0}))
 
 
 @pytest.mark.parametrize("arch", ARCHS)
