@@ -555,6 +555,7 @@ class FeatureBuffer(TensorDictReplayBuffer):
         staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
         try:
             super().dumps(staging)
+            # the swap of cnav_sapien.fileio.replace_directory, repeated so the buffer imports no cnav_sapien
             if path.exists():
                 previous = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
                 path.rename(previous / path.name)

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from continual.results import RunResults
+from continual.results import RunResults, mean_or_none
 
 FORGET_FRACTION = 0.5  # "far below": at most half the stage-1 SR
 CNAV_MARGIN_POINTS = 15.0
@@ -47,14 +47,10 @@ def _runs_by_entry(results: Sequence[RunResults], arch: str) -> dict[tuple[str, 
     return entries
 
 
-def _mean(values: Sequence[float]) -> float:
-    return sum(values) / len(values)
-
-
 def old_sr(runs: Sequence[RunResults], index: int) -> float | None:
     """Mean over seeds of the old-category SR after stage `index` (0-based; None at the first stage)."""
     values = [r.stages[index].sr_old for r in runs if len(r.stages) > index]
-    return None if not values or any(v is None for v in values) else _mean(values)
+    return None if not values or any(v is None for v in values) else mean_or_none(values)
 
 
 def episode_points(run: RunResults, index: int) -> float:
@@ -74,7 +70,7 @@ def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
 
     claim = f"finetune forgets (old SR after stage 2 <= {FORGET_FRACTION:g} x stage-1 SR)"
     if finetune and len(finetune[0].stages) >= 2:
-        first, after = _mean([r.stages[0].sr for r in finetune]), old_sr(finetune, 1)
+        first, after = mean_or_none([r.stages[0].sr for r in finetune]), old_sr(finetune, 1)
         ok = first > 0 and after <= FORGET_FRACTION * first
         bars.append(Bar(claim, MET if ok else NOT_MET, f"stage-1 SR {first:.1f}, old SR after stage 2 {after:.1f} "
                         f"(one episode = {episode_points(finetune[0], 1):.1f} points)"))
@@ -106,7 +102,7 @@ def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
         if not cnav or not variant:
             bars.append(Bar(claim, NOT_MEASURED, f"needs finished cnav and cnav:{ablation} runs"))
             continue
-        mine, theirs = _mean([r.avg.sr for r in cnav]), _mean([r.avg.sr for r in variant])
+        mine, theirs = mean_or_none([r.avg.sr for r in cnav]), mean_or_none([r.avg.sr for r in variant])
         ok = theirs < mine if lower else mine >= theirs
         bars.append(Bar(claim, MET if ok else NOT_MET, f"cnav {mine:.1f} vs {ablation} {theirs:.1f}"))
     return bars

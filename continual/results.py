@@ -54,7 +54,8 @@ class ResultsError(ValueError):
     """A results.json (or the records built for it) that breaks the contract; the message names the key."""
 
 
-def _mean(values: Sequence[float]) -> float | None:
+def mean_or_none(values: Sequence[float]) -> float | None:
+    """The arithmetic mean; None for no values (a stage without old categories, a run without stages)."""
     return sum(values) / len(values) if values else None
 
 
@@ -176,10 +177,12 @@ class StageResult:
         old = [c for c in categories if c not in new]
         soft = [per_cat[c].soft_spl for c in categories]
         return cls(stage=stage, categories=categories, new_categories=new,
-                   sr=_mean([per_cat[c].sr for c in categories]), spl=_mean([per_cat[c].spl for c in categories]),
-                   sr_new=_mean([per_cat[c].sr for c in new]), sr_old=_mean([per_cat[c].sr for c in old]),
+                   sr=mean_or_none([per_cat[c].sr for c in categories]),
+                   spl=mean_or_none([per_cat[c].spl for c in categories]),
+                   sr_new=mean_or_none([per_cat[c].sr for c in new]),
+                   sr_old=mean_or_none([per_cat[c].sr for c in old]),
                    per_category={c: per_cat[c] for c in categories}, train_seconds=float(train_seconds),
-                   soft_spl=None if any(s is None for s in soft) else _mean(soft))
+                   soft_spl=None if any(s is None for s in soft) else mean_or_none(soft))
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -247,7 +250,7 @@ class RunResults:
             raise ResultsError("results: stages must be a non-empty list of stage results")
         if not self.stage_order:
             self.stage_order = [s.stage for s in self.stages]
-        self.avg = Metrics(sr=_mean([s.sr for s in self.stages]), spl=_mean([s.spl for s in self.stages]))
+        self.avg = Metrics(sr=mean_or_none([s.sr for s in self.stages]), spl=mean_or_none([s.spl for s in self.stages]))
         final = self.stages[-1]
         self.last = Metrics(sr=final.sr, spl=final.spl)
         drops = []
@@ -255,7 +258,7 @@ class RunResults:
             earlier = [s.per_category[category].sr for s in self.stages[:-1] if category in s.per_category]
             if earlier:
                 drops.append(max(earlier) - final.per_category[category].sr)
-        self.forgetting = _mean(drops)
+        self.forgetting = mean_or_none(drops)
         columns = list(dict.fromkeys(c for s in self.stages for c in s.categories))
         self.sr_matrix = SRMatrix(
             stages=[s.stage for s in self.stages], categories=columns,
