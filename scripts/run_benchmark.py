@@ -40,6 +40,13 @@ class Args:
     """folder of backbone weights (default: the shipped assets/backbones)"""
     share_first_stage: bool = False
     """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
+    decoding: str = "greedy"
+    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
+    temperature), seeded per episode)"""
+    temperature: float = 1.0
+    """softmax temperature of --decoding sample"""
+    stop_threshold: float = 0.0
+    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
@@ -47,7 +54,8 @@ def main(args: Args) -> None:
     from continual.runner import RunConfig
 
     base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
-                     demo_noise=args.demo_noise, backbones=args.backbones)
+                     demo_noise=args.demo_noise, backbones=args.backbones, decoding=args.decoding,
+                     temperature=args.temperature, stop_threshold=args.stop_threshold)
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
                             seeds=list(args.seeds), workers=args.workers, out=args.out, base=base,
                             share_first_stage=args.share_first_stage)
