@@ -469,6 +469,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
+               "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}
     _write_json(out_dir / "summary.json", summary)

@@ -28,3 +28,4 @@ def test_tiny_train_and_eval_beats_random(tmp_path):
     assert scores["rnn"][0] >= scores["random"][0], scores  # and succeeds at least as often
     saved = json.loads((tmp_path / "single__rnn__hm3d__stage1__tiny__0" / "summary.json").read_text())
     assert saved["train_steps"] == 300 and set(saved["results"]) == {"rnn", "random", "forward"}
+    assert set(saved["train_final"]) == {"bc_loss", "loss"} and saved["train_final"]["loss"] > 0
