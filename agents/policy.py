@@ -79,6 +79,11 @@ class PolicyConfig:
     progress_horizon: float = 5.0
     """steps over which the proximity target exp(-steps_to_stop / horizon) decays"""
 
+    def __post_init__(self) -> None:
+        if self.progress_loss < 0 or self.progress_horizon <= 0:
+            raise PolicyError(f"progress_loss must be >= 0 and progress_horizon > 0 (got {self.progress_loss}, "
+                              f"{self.progress_horizon})")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -114,9 +119,6 @@ class NavPolicy(nn.Module):
         self.config = config
         self.encoder = encoder
         self.decoder = decoder
-        if config.progress_loss < 0 or config.progress_horizon <= 0:
-            raise PolicyError(f"progress_loss must be >= 0 and progress_horizon > 0 (got {config.progress_loss}, "
-                              f"{config.progress_horizon})")
         # Why a proximity head: a demonstration has one `stop` label but a proximity target at every frame, so
         # the encoder learns from all frames what "the goal is near" looks like; rollouts never read the head.
         self.progress_head = (nn.Sequential(nn.Linear(encoder.out_dim, 128), nn.ReLU(), nn.Linear(128, 1))

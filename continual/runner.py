@@ -123,6 +123,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
     check_random_start(cfg.random_start)
     check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values: one line before any work
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -436,6 +437,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
     check_random_start(cfg.random_start)
     check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    PolicyConfig.from_dict(cfg.policy_overrides)
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,

@@ -148,7 +148,7 @@ def test_progress_head_trains_and_round_trips(tmp_path):
     with torch.no_grad():
         torch.testing.assert_close(loaded(data[0])["progress_logit"], policy(data[0])["progress_logit"])
     with pytest.raises(ValueError, match="progress_loss must be >= 0"):
-        make_policy("rnn", PolicyConfig(**{**TINY.to_dict(), "progress_loss": -1.0}))
+        PolicyConfig(**{**TINY.to_dict(), "progress_loss": -1.0})
 
 
 @pytest.mark.parametrize("arch", ARCHS)

@@ -114,6 +114,8 @@ def test_resume_with_other_backbones_is_refused(finished_run):
     (dict(decoding="beam"), "decoding must be one of greedy, sample"),
     (dict(decoding="sample", temperature=0.0), "temperature must be > 0"),
     (dict(stop_threshold=1.0), r"stop threshold must be in \[0, 1\)"),
+    (dict(policy_overrides={"progress_loss": -1.0}), "progress_loss must be >= 0"),
+    (dict(policy_overrides={"dropout_rate": 0.1}), "unknown policy config keys"),
 ])
 def test_bad_configuration_is_one_clear_error(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message):
