@@ -116,14 +116,22 @@ def check_random_start(probability: float) -> None:
         raise RunError(f"random_start must be in [0, 1] (got {probability})")
 
 
+def check_training_options(cfg: RunConfig | SingleStageConfig) -> None:
+    """The options a stage run and a single-stage run share: random start, decoding, policy overrides.
+
+    Checked before any work so that a bad value is one line, not a failure after collection or training.
+    """
+    check_random_start(cfg.random_start)
+    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values
+
+
 def validate(cfg: RunConfig) -> RunConfig:
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
     cfg.demo_noise = resolve_demo_noise(cfg.demo_noise, preset)
-    check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
-    PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values: one line before any work
+    check_training_options(cfg)
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
     if cfg.ablations and cfg.method != "cnav":
@@ -435,9 +443,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     preset = get_preset(cfg.preset)
     if cfg.eval_house_range not in ("eval", "val"):
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
-    check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
-    PolicyConfig.from_dict(cfg.policy_overrides)
+    check_training_options(cfg)
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
