@@ -86,10 +86,22 @@ class PaperHyperParams:
     proj_dims_llm: tuple[int, int, int, int] = (400, 400, 64, 32)
 
 
+@dataclass(frozen=True)
+class SearchExpertConstants:
+    """The searching expert (`cnav_sapien.expert.SearchExpert`); not the paper's (it trains on human
+    demonstrations, which search: HM3D's average 127.5 steps, where a shortest path takes about 40)."""
+
+    see_range_m: float = 4.0  # a goal instance counts as seen within this distance ...
+    fov_margin_deg: float = 5.0  # ... and this far inside the camera's horizontal field of view
+    scan_deg: float = 330.0  # look around on arriving in a room (11 turns of 30 deg; the fov covers the rest)
+    waypoint_tolerance_m: float = 0.3  # a room's waypoint is reached this close
+
+
 NAV = NavConstants()
 PAPER = PaperHyperParams()
+SEARCH = SearchExpertConstants()
 
 
 def constants_as_dict() -> dict:
     """Both constant groups as plain dicts, for logging next to results."""
-    return {"nav": asdict(NAV), "paper": asdict(PAPER)}
+    return {"nav": asdict(NAV), "paper": asdict(PAPER), "search_expert": asdict(SEARCH)}

@@ -10,6 +10,13 @@ inside the success region rather than on its edge gives the stops a policy imita
 followed while the agent is where the plan says; anywhere else (after a noisy action) it replans, so
 DART-style noise (`noise`: probability of a random movement action) is recovered from. A plan is
 consistent, so there is no left-right thrashing.
+
+`SearchExpert` (`expert="search"`) acts like a person who does not know where the goal is: it looks around,
+walks from room to room and looks around in each, and only once an instance of the goal category has come
+into view (within `SEARCH.see_range_m`, inside the field of view, no wall between) walks the shortest path
+to it. Why: a shortest-path expert beelines to objects it cannot see, which no policy can imitate from its
+observations (Habitat-Web: behaviour cloning on shortest paths reaches a fraction of the SR of searching
+human demonstrations, the data the paper trains on).
 """
 
 from __future__ import annotations
@@ -19,11 +26,12 @@ import math
 
 import numpy as np
 
-from .constants import LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
+from .constants import LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, SEARCH, STOP, TURN_LEFT, TURN_RIGHT
 from .geometry import wrap_angle as _wrap
 from .scenes.cache import House
 
 EXPERT_VERSION = 2  # bump when the expert's actions change (2: stops 0.5 m inside the success region)
+EXPERTS = ("shortest", "search")  # the kinds `make_expert` builds; demonstrations record which one acted
 
 
 class ShortestPathExpert:
@@ -73,8 +81,19 @@ class ShortestPathExpert:
 
     def plan(self, x: float, y: float, yaw: float) -> list[int]:
         """Movement actions that bring (x, y, yaw) into the stop region, then the facing turns."""
+        field = self.house.geo.stop_distance_field(self.category, self.stop_distance)
+        found = self.search_poses(x, y, yaw, field, self._in_stop_region)
+        if found is None:
+            return []
+        actions, (gx, gy, gyaw) = found
+        return actions + self._facing_actions(gx, gy, gyaw)
+
+    def search_poses(self, x: float, y: float, yaw: float, field: np.ndarray,
+                     arrived) -> tuple[list[int], tuple[float, float, float]] | None:
+        """Weighted A* over poses: the fewest movement actions from (x, y, yaw) to a pose where
+        `arrived(x, y)` holds, with the geodesic `field` (metres to the target) as heuristic; None if the
+        target is not reached within `max_expansions`."""
         geo = self.house.geo
-        field = geo.stop_distance_field(self.category, self.stop_distance)
         scale = 1.0 / NAV.forward_step_m
 
         def key(px: float, py: float, pyaw: float) -> tuple[int, int, int]:
@@ -92,7 +111,7 @@ class ShortestPathExpert:
         while frontier and expansions < self.max_expansions:
             _, g, _, pose = heapq.heappop(frontier)
             k = key(*pose)
-            if self._in_stop_region(pose[0], pose[1]):
+            if arrived(pose[0], pose[1]):
                 goal_key = k
                 break
             expansions += 1
@@ -109,14 +128,13 @@ class ShortestPathExpert:
                 heapq.heappush(frontier, (g + 1 + self.weight * hn, g + 1, counter, nxt))
                 counter += 1
         if goal_key is None:
-            return []
+            return None
         actions, k = [], goal_key
         while parents[k] is not None:
             k, a = parents[k]
             actions.append(a)
         actions.reverse()
-        gx, gy, gyaw = poses[goal_key]
-        return actions + self._facing_actions(gx, gy, gyaw)
+        return actions, poses[goal_key]
 
     def _in_stop_region(self, x: float, y: float) -> bool:
         return self.house.geo.in_stop_region(self.category, self.stop_distance, x, y)
@@ -153,3 +171,170 @@ class ShortestPathExpert:
             self._expected = None
             return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
         return action
+
+
+class SearchExpert:
+    """Expert for one episode that searches before it knows where the goal is: `act(pose) -> action id`.
+
+    Searching: look around where it starts (turn left through `SEARCH.scan_deg`), then repeatedly walk to
+    the waypoint of the geodesically nearest room not yet looked around in (the navigable cell nearest the
+    room's centre) and look around there. As soon as an instance of the goal category is seen it hands
+    over to a `ShortestPathExpert`, which walks to the nearest instance and stops. If every room was looked
+    around in without seeing one (an instance hidden behind furniture), it hands over too. All state is
+    derived from the poses it is shown, so asking twice at the same pose gives the same action.
+    """
+
+    def __init__(self, house: House, category: str, *, noise: float = 0.0, seed: int = 0,
+                 see_range_m: float = SEARCH.see_range_m, fov_margin_deg: float = SEARCH.fov_margin_deg,
+                 scan_deg: float = SEARCH.scan_deg, waypoint_tolerance_m: float = SEARCH.waypoint_tolerance_m):
+        self.house, self.category = house, category
+        self.finder = ShortestPathExpert(house, category)
+        self.noise = noise
+        self.rng = np.random.default_rng(seed)
+        self.see_range = see_range_m
+        self.half_fov = math.radians(NAV.hfov_deg / 2 - fov_margin_deg)
+        self.scan_rad = math.radians(scan_deg) - 1e-3
+        self.tolerance = waypoint_tolerance_m
+        self.targets = self.finder.targets
+        self.waypoints = self._room_waypoints()
+        self.reset()
+
+    def reset(self) -> None:
+        self.finder.reset()
+        self.seen = False
+        self.looked: set[int] = set()  # rooms looked around in
+        self._scan: tuple[int, float] | None = None  # (room id, radians turned so far)
+        self._last_yaw: float | None = None
+        self._goal_room: int | None = None
+        self._plan: list[int] = []
+        self._expected: tuple[float, float, float] | None = None
+
+    # ------------------------------------------------------------------ perception (privileged, geometric)
+    def sees_goal(self, x: float, y: float, yaw: float) -> bool:
+        """Whether a goal instance is in view: close enough, inside the field of view, no wall between."""
+        grid = self.house.geo.grid
+        for tx, ty in self.targets:
+            d = math.hypot(tx - x, ty - y)
+            if d > self.see_range or abs(_wrap(math.atan2(ty - y, tx - x) - yaw)) > self.half_fov:
+                continue
+            n = max(2, int(d / (grid.cell / 2)))
+            blocked = False
+            for k in range(n):
+                i, j = grid.to_cell(x + (tx - x) * k / n, y + (ty - y) * k / n)
+                if grid.inside(i, j) and grid.walls[i, j]:
+                    blocked = True
+                    break
+            if not blocked:
+                return True
+        return False
+
+    def _room_waypoints(self) -> dict[int, tuple[float, float]]:
+        """Per room, the navigable cell nearest its centre (rooms without navigable floor are skipped)."""
+        grid = self.house.geo.grid
+        ii, jj = np.nonzero(grid.navigable)
+        xs = grid.x0 + (jj + 0.5) * grid.cell
+        ys = grid.y0 + (ii + 0.5) * grid.cell
+        out = {}
+        for room in self.house.spec.rooms:
+            inside = (xs >= room.x0) & (xs <= room.x1) & (ys >= room.y0) & (ys <= room.y1)
+            if inside.any():
+                cx, cy = room.center
+                d = np.hypot(xs[inside] - cx, ys[inside] - cy)
+                k = int(np.argmin(d))
+                out[room.room_id] = (float(xs[inside][k]), float(ys[inside][k]))
+        return out
+
+    # ------------------------------------------------------------------ acting
+    def _room_id(self, x: float, y: float) -> int:
+        room = self.house.spec.room_at(x, y)
+        return -1 if room is None else room.room_id
+
+    def _next_room(self, x: float, y: float) -> int | None:
+        left = [r for r in self.waypoints if r not in self.looked]
+        if not left:
+            return None
+        field = self.house.geo.point_distance_field(x, y)
+        grid = self.house.geo.grid
+
+        def dist(r: int) -> float:
+            return float(field[grid.to_cell(*self.waypoints[r])])
+
+        best = min(left, key=dist)
+        return best if math.isfinite(dist(best)) else None
+
+    def _plan_to(self, room: int, x: float, y: float, yaw: float) -> list[int] | None:
+        wx, wy = self.waypoints[room]
+        field = self.house.geo.point_distance_field(wx, wy)
+        found = self.finder.search_poses(x, y, yaw, field,
+                                         lambda px, py: math.hypot(px - wx, py - wy) <= self.tolerance)
+        return None if found is None else found[0]
+
+    def _search_action(self, x: float, y: float, yaw: float) -> int | None:
+        """The next searching action, or None when the search is over (hand over to the finder)."""
+        turned = 0.0 if self._last_yaw is None else _wrap(yaw - self._last_yaw)
+        self._last_yaw = yaw
+        if self._scan is None and not self.looked:  # look around where it starts
+            self._scan = (self._room_id(x, y), 0.0)
+        elif self._scan is not None:
+            self._scan = (self._scan[0], self._scan[1] + turned)
+        if self._scan is not None:
+            if self._scan[1] < self.scan_rad:
+                self._expected = None
+                return TURN_LEFT
+            self.looked.add(self._scan[0])
+            self._scan, self._goal_room = None, None
+        while True:
+            if self._goal_room is None:
+                self._goal_room = self._next_room(x, y)
+                self._expected = None
+                if self._goal_room is None:
+                    return None
+            wx, wy = self.waypoints[self._goal_room]
+            if math.hypot(x - wx, y - wy) <= self.tolerance:  # arrived: look around here
+                self._scan = (self._goal_room, 0.0)
+                self._expected = None
+                return TURN_LEFT
+            here = (x, y, yaw)
+            on_plan = self._expected is not None and self._plan and all(
+                abs(a - b) < 1e-6 for a, b in zip(here, self._expected, strict=True))
+            if not on_plan:
+                plan = self._plan_to(self._goal_room, x, y, yaw)
+                if not plan:  # unreachable waypoint: skip that room
+                    self.looked.add(self._goal_room)
+                    self._goal_room = None
+                    continue
+                self._plan = plan
+            action = self._plan.pop(0)
+            self._expected = self.finder._step(x, y, yaw, action)
+            return action
+
+    def optimal_action(self, pose: tuple[float, float, float, float]) -> int:
+        x, y, yaw, tilt = pose
+        if abs(tilt) > 1e-3:  # level the camera first
+            return LOOK_DOWN if tilt > 0 else LOOK_UP
+        if not self.seen and self.sees_goal(x, y, yaw):
+            self.seen = True
+        if not self.seen:
+            action = self._search_action(x, y, yaw)
+            if action is not None:
+                return action
+            self.seen = True  # searched everywhere: walk to the nearest instance anyway
+        return self.finder.optimal_action(pose)
+
+    def act(self, pose: tuple[float, float, float, float]) -> int:
+        """The optimal action, or with probability `noise` a random movement action (never `stop`)."""
+        action = self.optimal_action(pose)
+        if self.noise > 0 and action != STOP and self.rng.random() < self.noise:
+            self._expected = None
+            self.finder._expected = None
+            return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
+        return action
+
+
+def make_expert(kind: str, house: House, category: str, **kwargs) -> ShortestPathExpert | SearchExpert:
+    """The expert `kind` (one of `EXPERTS`) for one episode."""
+    if kind == "shortest":
+        return ShortestPathExpert(house, category, **kwargs)
+    if kind == "search":
+        return SearchExpert(house, category, **kwargs)
+    raise ValueError(f"unknown expert {kind!r} (expected one of: {', '.join(EXPERTS)})")

@@ -25,6 +25,7 @@ from agents.policy import PolicyConfig
 from agents.registry import check_arch, make_policy
 from cnav_sapien.assets import data_root
 from cnav_sapien.constants import PAPER, constants_as_dict
+from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import atomic_write_bytes
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
@@ -59,6 +60,7 @@ class RunConfig:
     lr: float | None = None
     collect_workers: int = 1
     demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
+    demo_expert: str = "shortest"  # who acted in the demonstrations: cnav_sapien.expert.EXPERTS
     random_start: float = 0.0  # P(a training trajectory starts at a random frame): continual.random_start
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
@@ -92,6 +94,8 @@ class RunConfig:
             d.pop("temperature")
         if d["stop_threshold"] == 0.0:  # likewise
             d.pop("stop_threshold")
+        if d["demo_expert"] == "shortest":  # likewise
+            d.pop("demo_expert")
         return d
 
 
@@ -123,6 +127,8 @@ def check_training_options(cfg: RunConfig | SingleStageConfig) -> None:
     """
     check_random_start(cfg.random_start)
     check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    if cfg.demo_expert not in EXPERTS:
+        raise RunError(f"unknown demo_expert {cfg.demo_expert!r} (expected one of: {', '.join(EXPERTS)})")
     PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values
 
 
@@ -192,12 +198,14 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
     from cnav_sapien.demos import collect_stage, load_stage
 
+    demo_args = dict(noise=cfg.demo_noise, expert=cfg.demo_expert)
     try:
-        demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise)
+        demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
     except FileNotFoundError:
-        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, noise=cfg.demo_noise)
-        demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise)
-    cache_dir = data_root() / "features" / cfg.split / cfg.preset / backbone_id(backbones) / f"stage_{stage}"
+        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
+        demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
+    preset_dir = cfg.preset if cfg.demo_expert == "shortest" else f"{cfg.preset}-{cfg.demo_expert}"
+    cache_dir = data_root() / "features" / cfg.split / preset_dir / backbone_id(backbones) / f"stage_{stage}"
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
     cache = None
     if (cache_dir / "index.json").exists():
@@ -419,6 +427,7 @@ class SingleStageConfig:
     lr: float | None = None
     collect_workers: int = 1
     demo_noise: float | None = None  # None: the preset's
+    demo_expert: str = "shortest"
     random_start: float = 0.0
     eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
     eval_workers: int = 1
@@ -448,7 +457,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
                         collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
-                        library=cfg.library, backbones=cfg.backbones, random_start=cfg.random_start)
+                        demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
+                        random_start=cfg.random_start)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
@@ -473,7 +483,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
                                           backbones, **kwargs)
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
-               "demo_noise": run_cfg.demo_noise, "random_start": cfg.random_start,
+               "demo_noise": run_cfg.demo_noise, "demo_expert": cfg.demo_expert, "random_start": cfg.random_start,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),

@@ -28,7 +28,10 @@ class Args:
     workers: int = 1
     """collector worker processes (one env each); 1 runs the env in this process"""
     out: Path | None = None
-    """demos root (default: data/demos, i.e. $CNAV_DATA/demos)"""
+    """demos root (default: data/demos, i.e. $CNAV_DATA/demos; data/demos_search for --expert search)"""
+    expert: str = "shortest"
+    """who acts: shortest (the shortest-path expert) or search (looks for the goal room by room, then walks
+    the shortest path to it once it is in view)"""
     noise: float | None = None
     """DART noise: probability of a random movement action instead of the expert's (default: the preset's,
     small 0.2)"""
@@ -44,7 +47,8 @@ def main(args: Args) -> int:
     logging.getLogger("torchrl").setLevel(logging.ERROR)
     try:
         summary = collect_demos(args.split, args.preset, args.stages, args.out, workers=args.workers, seed=args.seed,
-                                noise=args.noise, library=args.library, progress=args.progress)
+                                noise=args.noise, library=args.library, progress=args.progress,
+                                expert=args.expert)
     except DemoError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

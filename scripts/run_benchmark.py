@@ -36,6 +36,9 @@ class Args:
     """evaluate at most this many episodes per seen category after each stage (default: all of the preset's)"""
     demo_noise: float | None = None
     """DART noise of the demonstrations (default: the preset's)"""
+    demo_expert: str = "shortest"
+    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
+    room first; stored in data/demos_search)"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
     share_first_stage: bool = False
@@ -54,7 +57,8 @@ def main(args: Args) -> None:
     from continual.runner import RunConfig
 
     base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
-                     demo_noise=args.demo_noise, backbones=args.backbones, decoding=args.decoding,
+                     demo_noise=args.demo_noise, demo_expert=args.demo_expert, backbones=args.backbones,
+                     decoding=args.decoding,
                      temperature=args.temperature, stop_threshold=args.stop_threshold)
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
                             seeds=list(args.seeds), workers=args.workers, out=args.out, base=base,

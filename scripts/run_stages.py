@@ -55,6 +55,9 @@ class Args:
     demo_noise: float | None = None
     """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
     ones must have the same)"""
+    demo_expert: str = "shortest"
+    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
+    room first; stored in data/demos_search)"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
     first_stage_from: str | None = None
@@ -77,6 +80,7 @@ def main(args: Args) -> None:
                     preset=args.preset, stage_order=args.stage_order, seed=args.seed, out=args.out,
                     run_name=args.run_name, epochs=args.epochs, max_train_steps=args.max_train_steps,
                     batch_size=args.batch_size, collect_workers=args.collect_workers, demo_noise=args.demo_noise,
+                    demo_expert=args.demo_expert,
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,

@@ -25,7 +25,7 @@ from cnav_sapien.demos import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, 
 from cnav_sapien.demos.collect import partition
 from cnav_sapien.demos.store import stage_dir
 from cnav_sapien.episodes import get_episodes
-from cnav_sapien.expert import ShortestPathExpert
+from cnav_sapien.expert import SearchExpert, make_expert
 from cnav_sapien.geodesic import GeodesicMap, build_occupancy
 from cnav_sapien.presets import get_preset
 from cnav_sapien.scenes.cache import House, load_house
@@ -61,12 +61,16 @@ def assert_same(a, b):
 
 
 # ------------------------------------------------------------------ expert
-def run_expert(house: House, category: str, pose: tuple[float, float, float], max_steps: int = 300):
-    """The env's motion rules (exact moves, refused collisions; the camera stays level) driven by the expert."""
-    expert = ShortestPathExpert(house, category)
+def run_expert(house: House, category: str, pose: tuple[float, float, float], max_steps: int = 300,
+               kind: str = "shortest", actions: list | None = None):
+    """The env's motion rules (exact moves, refused collisions; the camera stays level) driven by the expert;
+    `actions`, when given, receives every action taken."""
+    expert = make_expert(kind, house, category)
     x, y, yaw = pose
     for step in range(max_steps):
         a = expert.act((x, y, yaw, 0.0))
+        if actions is not None:
+            actions.append(a)
         if a == STOP:
             return house.geo.in_goal_region(category, x, y), step + 1, (x, y)
         if a == MOVE_FORWARD:
@@ -113,6 +117,55 @@ def test_expert_reaches_the_goal_in_generated_houses(data_root):
         for e in get_episodes("hm3d", stage, "train", "tiny", library=LIB):
             house = load_house(e.house_seed, preset.house, LIB)
             assert run_expert(house, e.goal_category, (e.start_x, e.start_y, e.start_yaw))[0], e.episode_id
+
+
+def test_search_expert_looks_around_and_goes_round_the_corner_before_it_sees_the_goal():
+    spec = l_room_spec(category="plant")
+    house = House(spec, GeodesicMap(build_occupancy(spec)))
+    expert = SearchExpert(house, "plant")
+    plant = spec.objects_of("plant")[0]
+    assert not expert.sees_goal(0.5, 0.6, math.atan2(plant.y - 0.6, plant.x - 0.5))  # the inner wall is between
+    assert expert.sees_goal(3.4, 2.0, math.pi / 2) and not expert.sees_goal(3.4, 2.0, -math.pi / 2)  # in / out of view
+    assert not expert.sees_goal(3.4, plant.y - 4.5, math.pi / 2)  # in view but beyond see_range_m
+    actions: list[int] = []
+    success, steps, _ = run_expert(house, "plant", (0.5, 0.6, 0.0), kind="search", actions=actions)
+    assert success
+    assert actions[:11] == [TURN_LEFT] * 11  # looks around where it starts (330 deg), the goal out of sight
+    shortest: list[int] = []
+    assert run_expert(house, "plant", (0.5, 0.6, 0.0), actions=shortest)[0]
+    assert shortest[0] == MOVE_FORWARD and steps > len(shortest) + 11
+
+
+def test_search_expert_reaches_the_goal_in_generated_houses_and_asking_twice_changes_nothing(data_root):
+    preset = get_preset("tiny")
+    lengths = {"search": [], "shortest": []}
+    for e in get_episodes("hm3d", 1, "train", "tiny", library=LIB):
+        house = load_house(e.house_seed, preset.house, LIB)
+        for kind in lengths:
+            success, steps, _ = run_expert(house, e.goal_category, (e.start_x, e.start_y, e.start_yaw), kind=kind)
+            assert success, (kind, e.episode_id)
+            lengths[kind].append(steps)
+    assert np.mean(lengths["search"]) > np.mean(lengths["shortest"])  # it searches rather than beelines
+    e = get_episodes("hm3d", 1, "train", "tiny", library=LIB)[0]
+    expert = SearchExpert(load_house(e.house_seed, preset.house, LIB), e.goal_category)
+    pose = (e.start_x, e.start_y, e.start_yaw, 0.0)
+    assert expert.optimal_action(pose) == expert.optimal_action(pose)
+
+
+def test_search_expert_demonstrations_go_to_their_own_folder(reference, data_root):
+    summary = collect_demos("hm3d", "tiny", (STAGES[0],), workers=1, expert="search", **FAST)
+    assert summary["root"] == str(data_root / "demos_search") and summary["stages"][STAGES[0]]["failed"] == []
+    searched = load_stage("hm3d", "tiny", STAGES[0], expert="search")
+    shortest = reference[1][STAGES[0]]
+    assert searched.num_trajectories() == shortest.num_trajectories()
+    assert len(searched) > len(shortest)  # frames: searching takes longer than beelining
+    with pytest.raises(DemoNotFoundError, match="no demos"):  # the default expert's folder is another one
+        load_stage("hm3d", "tiny", STAGES[0])
+
+
+def test_unknown_expert_is_one_line():
+    with pytest.raises(ValueError, match="unknown expert 'oracle'"):
+        make_expert("oracle", None, "bed")
 
 
 def test_expert_policy_noise_is_keyed_by_episode_and_step():
@@ -258,6 +311,7 @@ def test_kill_9_never_leaves_a_stage_that_loads_as_complete(reference, data_root
     (dict(stages=(5,)), "unknown stage 5"),
     (dict(workers=0), "workers must be an integer >= 1"),
     (dict(noise=1.5), "noise must be in"),
+    (dict(expert="oracle"), "unknown expert 'oracle'"),
 ])
 def test_bad_arguments_raise_one_line(kwargs, message, data_root):
     args = dict(split="hm3d", preset="tiny", stages=(1,), workers=1) | kwargs
@@ -281,6 +335,10 @@ def test_foreign_and_mismatched_directories_are_refused_and_kept(reference, data
         collect_demos("hm3d", "tiny", STAGES, data_root / "ref", noise=0.1, **FAST)
     with pytest.raises(DemoError, match="collected with seed=0"):
         load_stage("hm3d", "tiny", STAGES[0], data_root / "ref", seed=1)
+    with pytest.raises(DemoError, match="collected with expert='shortest' .asked: expert='search'"):
+        collect_demos("hm3d", "tiny", STAGES, data_root / "ref", expert="search", **FAST)
+    with pytest.raises(DemoError, match="collected with expert='shortest' .asked: expert='search'"):
+        load_stage("hm3d", "tiny", STAGES[0], data_root / "ref", expert="search")
     stage = STAGES[0]
     assert load_stage("hm3d", "tiny", stage, data_root / "ref").num_trajectories() == \
         reference[1][stage].num_trajectories()

@@ -136,6 +136,8 @@ def test_bad_actions_and_config(corridor_env):
         gym.make("CNavObjectNav-v1", categories=["sofaa"])
     with pytest.raises(EnvConfigError, match="unknown house_range"):
         gym.make("CNavObjectNav-v1", house_range="test")
+    with pytest.raises(EnvConfigError, match="unknown expert 'oracle'"):
+        gym.make("CNavObjectNav-v1", expert_observation=True, expert="oracle")
 
 
 def test_generated_house_expert_succeeds():

@@ -15,20 +15,24 @@ from pathlib import Path
 
 from .collect import ExpertPolicy, collect_demos, collect_stage
 from .stats import write_stats
-from .store import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, DemoStage, open_stage, stage_dir
+from .store import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, DemoStage, demos_root, open_stage, stage_dir
 
 
 def load_stage(split: str, preset: str, stage: int, root: str | Path | None = None, *, seed: int | None = None,
-               noise: float | None = None, library: str | None = None) -> DemoStage:
-    """The complete stage under `<root>/<split>/<preset>/stage_<stage>` (`root` defaults to data/demos);
-    `seed` / `noise` / `library`, when given, must match the collection's. Demonstrations recorded in houses of
+               noise: float | None = None, library: str | None = None, expert: str = "shortest") -> DemoStage:
+    """The complete stage under `<root>/<split>/<preset>/stage_<stage>` (`root` defaults to data/demos, or
+    data/demos_<expert> for another `expert` than the shortest-path one); `seed` / `noise` / `library`, when
+    given, and `expert` must match the collection's. Demonstrations recorded in houses of
     another generator / geodesic / episode / expert code version are refused (the houses they show no longer
     exist, or the expert acts differently), checked from the manifest alone: recomputing the episodes' digest
     would cost minutes."""
     from .collect import demo_content_version
 
-    directory = stage_dir(split, preset, stage, root)
+    directory = stage_dir(split, preset, stage, demos_root(root, expert))
     demos = open_stage(directory, dict(seed=seed, noise=noise, library=library))
+    recorded_expert = demos.manifest["arguments"].get("expert", "shortest")
+    if recorded_expert != expert:
+        raise DemoError(f"{directory} was collected with expert={recorded_expert!r} (asked: expert={expert!r})")
     recorded, current = demos.manifest["arguments"].get("content_version"), demo_content_version()
     if recorded != current:
         raise DemoError(f"{directory} was collected with house / episode / expert code versions {recorded}, not "

@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 from ..constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
 from ..episodes import Episode, content_version, get_episodes, save_episodes
+from ..expert import EXPERTS
 from ..presets import PresetError, get_preset
 from ..splits import NUM_STAGES, SplitError, check_split, check_stage
 from ..torchrl_env import INFO_KEYS, make_torchrl_env
@@ -130,7 +131,8 @@ def code_version() -> dict:
     return {"demos": DEMOS_VERSION, **versions}
 
 
-def check_collect_args(split: str, preset: str, stages: Sequence[int], workers: int, noise: float) -> tuple[int, ...]:
+def check_collect_args(split: str, preset: str, stages: Sequence[int], workers: int, noise: float,
+                       expert: str = "shortest") -> tuple[int, ...]:
     try:
         check_split(split)
         get_preset(preset)
@@ -145,6 +147,8 @@ def check_collect_args(split: str, preset: str, stages: Sequence[int], workers: 
         raise DemoError(f"workers must be an integer >= 1 (got {workers!r})")
     if not 0.0 <= noise < 1.0:
         raise DemoError(f"noise must be in [0, 1) (got {noise!r})")
+    if expert not in EXPERTS:
+        raise DemoError(f"unknown expert {expert!r} (expected one of: {', '.join(EXPERTS)})")
     return stages
 
 
@@ -251,8 +255,12 @@ def _collect(plan: list[tuple[int, int, Episode]], stores: dict[int, StageStore]
 def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4), out_dir: str | Path | None = None,
                   *, workers: int = 1, seed: int = 0, noise: float | None = None, library: str | None = None,
                   image_size: int | None = None, chunk_frames: int = 1024, frames_per_batch: int = 32,
-                  progress: bool = True, stop_after_chunks: int | None = None, write_stats: bool = True) -> dict:
+                  progress: bool = True, stop_after_chunks: int | None = None, write_stats: bool = True,
+                  expert: str = "shortest") -> dict:
     """Collect (or finish) the expert demonstrations of `stages` under `<out_dir>/<split>/<preset>/`.
+
+    `expert` picks who acts (`cnav_sapien.expert.EXPERTS`): the shortest-path expert, or `search`, which
+    looks for the goal room by room first; `out_dir` defaults to `demos_root(None, expert)`.
 
     Complete stages with the same arguments are skipped; partial ones are finished (only episodes missing
     from their manifest are played); a stage directory collected with other arguments, or holding
@@ -266,14 +274,14 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
         >>> summary["stages"][1]["status"], load_stage("hm3d", "tiny", 1).num_trajectories
         ('complete', 12)
     """
-    stages = check_collect_args(split, preset, stages, workers, 0.0 if noise is None else noise)
+    stages = check_collect_args(split, preset, stages, workers, 0.0 if noise is None else noise, expert)
     p = get_preset(preset)
     noise = p.demo_noise if noise is None else noise  # None: the preset's DART noise
     library = library or p.library
     image_size = int(image_size or p.image_size)
     if chunk_frames < 1 or frames_per_batch < 1:
         raise DemoError(f"chunk_frames and frames_per_batch must be >= 1 (got {chunk_frames}, {frames_per_batch})")
-    root = demos_root(out_dir)
+    root = demos_root(out_dir, expert)
     check_preset_dir(preset_dir(split, preset, root))
     stores: dict[int, StageStore] = {}
     plan: list[tuple[int, int, Episode]] = []
@@ -281,16 +289,20 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
         episodes = get_episodes(split, stage, "train", preset, library=library)
         arguments = dict(split=split, preset=preset, stage=stage, seed=seed, noise=noise, library=library,
                          image_size=image_size, episodes_sha256=episodes_digest(episodes),
-                         content_version=demo_content_version())
+                         content_version=demo_content_version(),
+                         # the default expert leaves no trace, so stages collected before the option still fit
+                         **({} if expert == "shortest" else {"expert": expert}))
         store = StageStore.open(stage_dir(split, preset, stage, root), arguments, code_version(), len(episodes))
         stores[stage] = store
         if not store.complete:
             done = store.done_episodes()
             plan += [(stage, i, e) for i, e in enumerate(episodes) if i not in done]
     plan.sort(key=lambda p: (p[2].house_seed, p[0], p[1]))
-    summary: dict = dict(split=split, preset=preset, root=str(root), seed=seed, noise=noise, library=library)
+    summary: dict = dict(split=split, preset=preset, root=str(root), seed=seed, noise=noise, library=library,
+                         expert=expert)
     if plan:
-        env_kwargs = dict(split=split, preset=preset, house_range="train", library=library, image_size=image_size)
+        env_kwargs = dict(split=split, preset=preset, house_range="train", library=library, image_size=image_size,
+                          expert=expert)
         desc = f"{split}/{preset} stages {','.join(str(s) for s in stages if not stores[s].complete)}"
         summary["collection"] = _collect(plan, stores, env_kwargs, workers=workers, seed=seed, noise=noise,
                                          chunk_frames=chunk_frames, frames_per_batch=frames_per_batch,

@@ -43,6 +43,8 @@ ID_KEYS = ("traj_id", "t", "scene_id", "episode_index", "category", "stage")
 NEXT_KEYS = ("done", "terminated", "truncated", "success", "spl", "reward")
 DIGEST_KEYS = ("traj_id", "t", "action", "episode_index")  # checked on load (cheap; catches most damage)
 PRESET_ENTRIES = ("stats.json", "trajectory_lengths.png")
+# collection arguments a manifest omits at their default value (manifests from before the argument existed fit)
+ARGUMENT_DEFAULTS = {"expert": "shortest"}
 
 
 class DemoError(ValueError):
@@ -53,8 +55,12 @@ class DemoNotFoundError(DemoError, FileNotFoundError):
     """The stage was never collected, or its collection is unfinished (collecting again finishes it)."""
 
 
-def demos_root(root: str | Path | None = None) -> Path:
-    return Path(root) if root is not None else data_root() / "demos"
+def demos_root(root: str | Path | None = None, expert: str = "shortest") -> Path:
+    """`root`, else `data/demos` for the shortest-path expert and `data/demos_<expert>` for another one
+    (so demonstrations of both experts can sit side by side)."""
+    if root is not None:
+        return Path(root)
+    return data_root() / ("demos" if expert == "shortest" else f"demos_{expert}")
 
 
 def preset_dir(split: str, preset: str, root: str | Path | None = None) -> Path:
@@ -114,11 +120,12 @@ def _mismatch(directory: Path, stored: dict, wanted: dict) -> str | None:
     """One line naming the first differing argument (the caller's own arguments before the content keys)."""
     keys = [k for k in wanted if k not in CONTENT_KEYS] + [k for k in stored if k not in wanted] + list(CONTENT_KEYS)
     for key in keys:
-        if stored.get(key) != wanted.get(key):
+        if stored.get(key, ARGUMENT_DEFAULTS.get(key)) != wanted.get(key, ARGUMENT_DEFAULTS.get(key)):
             if key in CONTENT_KEYS:
                 return (f"{directory} was collected from other episodes, houses or expert (the episode files, the "
                         f"house generator or the expert changed since); use another --out or remove that directory")
-            return (f"{directory} was collected with {key}={stored.get(key)!r} (asked: {key}={wanted.get(key)!r}); "
+            return (f"{directory} was collected with {key}={stored.get(key, ARGUMENT_DEFAULTS.get(key))!r} "
+                    f"(asked: {key}={wanted.get(key, ARGUMENT_DEFAULTS.get(key))!r}); "
                     f"use another --out or remove that directory")
     return None
 

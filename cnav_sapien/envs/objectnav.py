@@ -29,7 +29,7 @@ from ..constants import (
     TURN_RIGHT,
 )
 from ..episodes import Episode, get_episodes, load_episode_file
-from ..expert import ShortestPathExpert
+from ..expert import EXPERTS, SearchExpert, ShortestPathExpert, make_expert
 from ..geometry import wrap_angle
 from ..presets import get_preset
 from ..robot import ROBOT_UID
@@ -57,8 +57,9 @@ class CNavObjectNavEnv(BaseEnv):
     `compass` float32 [1] radians relative to the start heading, `tilt` float32 [1] camera tilt (radians,
     up positive; proprioception, used by the BEV map), `objectgoal` int64 [1] (index into
     `cnav_sapien.constants.CATEGORIES`; `env.unwrapped.goal_name` gives the name), `prev_action` int64 [1]
-    (6 = none yet); with `expert_observation=True` also `expert_action` int64 [1], the shortest-path
-    expert's action (privileged; used to collect demonstrations in worker processes).
+    (6 = none yet); with `expert_observation=True` also `expert_action` int64 [1], the expert's action
+    (privileged; used to collect demonstrations in worker processes): `expert="shortest"` the
+    shortest-path expert, `expert="search"` the one that searches room by room until it sees the goal.
 
     **Houses:** generated from the episode's house seed (`cnav_sapien.scenes.generate_house`), or read from
     `<scene_dir>/house_<seed>.json` (a saved `SceneSpec`) when `scene_dir` is given and holds that file.
@@ -81,7 +82,8 @@ class CNavObjectNavEnv(BaseEnv):
                  house_range: str = "eval", stages: tuple[int, ...] | list[int] = (1,),
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
                  image_size: int | None = None, library: str | None = None, obs_mode: str = "rgb+depth",
-                 expert_observation: bool = False, scene_dir: str | None = None, **kwargs):
+                 expert_observation: bool = False, expert: str = "shortest", scene_dir: str | None = None,
+                 **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
@@ -90,7 +92,10 @@ class CNavObjectNavEnv(BaseEnv):
         self.library = library or self.preset.library
         self.scene_dir = None if scene_dir is None else str(scene_dir)
         self.expert_observation = bool(expert_observation)
-        self.expert: ShortestPathExpert | None = None
+        if expert not in EXPERTS:
+            raise EnvConfigError(f"unknown expert {expert!r} (expected one of: {', '.join(EXPERTS)})")
+        self.expert_kind = expert
+        self.expert: ShortestPathExpert | SearchExpert | None = None
         self.image_size = int(image_size or self.preset.image_size)
         if not 16 <= self.image_size <= 1024:
             raise EnvConfigError(f"image_size {self.image_size} outside 16 .. 1024")
@@ -215,7 +220,7 @@ class CNavObjectNavEnv(BaseEnv):
         self._path_length = 0.0
         self._called_stop = False
         self._d0 = max(ep.geodesic_distance, 1e-6)
-        self.expert = ShortestPathExpert(self.house, ep.goal_category) if self.expert_observation else None
+        self.expert = make_expert(self.expert_kind, self.house, ep.goal_category) if self.expert_observation else None
         self._apply_pose()
 
     def _apply_pose(self):
