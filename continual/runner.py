@@ -62,6 +62,7 @@ class RunConfig:
     demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
     demo_expert: str = "shortest"  # who acted in the demonstrations: cnav_sapien.expert.EXPERTS
     random_start: float = 0.0  # P(a training trajectory starts at a random frame): continual.random_start
+    length_buckets: int = 0  # batches sorted by length in groups of this many (0: off): TrajectoryBatches
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
     eval_max_steps: int | None = None  # None: the preset's
@@ -96,6 +97,8 @@ class RunConfig:
             d.pop("stop_threshold")
         if d["demo_expert"] == "shortest":  # likewise
             d.pop("demo_expert")
+        if d["length_buckets"] == 0:  # likewise
+            d.pop("length_buckets")
         return d
 
 
@@ -127,6 +130,8 @@ def check_training_options(cfg: RunConfig | SingleStageConfig) -> None:
     """
     check_random_start(cfg.random_start)
     check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    if not isinstance(cfg.length_buckets, int) or cfg.length_buckets < 0:
+        raise RunError(f"length_buckets must be an integer >= 0 (got {cfg.length_buckets!r})")
     if cfg.demo_expert not in EXPERTS:
         raise RunError(f"unknown demo_expert {cfg.demo_expert!r} (expected one of: {', '.join(EXPERTS)})")
     PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values
@@ -216,7 +221,8 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
         build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
                             total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
         cache = FeatureCache(cache_dir)
-    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage, random_start=cfg.random_start)
+    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage, random_start=cfg.random_start,
+                            length_buckets=cfg.length_buckets)
 
 
 def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_size: int, per_category: int) -> int:
@@ -429,6 +435,7 @@ class SingleStageConfig:
     demo_noise: float | None = None  # None: the preset's
     demo_expert: str = "shortest"
     random_start: float = 0.0
+    length_buckets: int = 0
     eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None
@@ -458,7 +465,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
                         collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
                         demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
-                        random_start=cfg.random_start)
+                        random_start=cfg.random_start, length_buckets=cfg.length_buckets)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
@@ -484,6 +491,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                                           backbones, **kwargs)
     summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
                "demo_noise": run_cfg.demo_noise, "demo_expert": cfg.demo_expert, "random_start": cfg.random_start,
+               "length_buckets": cfg.length_buckets,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),

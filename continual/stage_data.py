@@ -23,7 +23,7 @@ class FeatureStageData:
     """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch)."""
 
     def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
-                 seed: int = 0, max_len: int | None = None, random_start: float = 0.0):
+                 seed: int = 0, max_len: int | None = None, random_start: float = 0.0, length_buckets: int = 0):
         if with_bev and not cache.meta.get("with_bev"):
             raise ValueError(f"feature cache {cache.directory} was built without BEV maps")
         self.cache = cache
@@ -31,6 +31,7 @@ class FeatureStageData:
         self.previous = list(previous)
         self.max_len = max_len
         self.random_start = random_start  # see TrajectoryBatches: only this stage's own batches are cropped
+        self.length_buckets = length_buckets  # see TrajectoryBatches
         self.generator = torch.Generator().manual_seed(seed)
         self._trajectories = [self._load(i) for i in range(len(cache))]
 
@@ -56,4 +57,4 @@ class FeatureStageData:
 
     def batches(self, batch_size: int) -> TrajectoryBatches:
         return TrajectoryBatches(self._trajectories, batch_size, generator=self.generator,
-                                 random_start=self.random_start)
+                                 random_start=self.random_start, length_buckets=self.length_buckets)

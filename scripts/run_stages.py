@@ -58,6 +58,9 @@ class Args:
     demo_expert: str = "shortest"
     """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
     room first; stored in data/demos_search)"""
+    length_buckets: int = 0
+    """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
+    with long-tailed lengths such as the searching expert's"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
     first_stage_from: str | None = None
@@ -80,7 +83,7 @@ def main(args: Args) -> None:
                     preset=args.preset, stage_order=args.stage_order, seed=args.seed, out=args.out,
                     run_name=args.run_name, epochs=args.epochs, max_train_steps=args.max_train_steps,
                     batch_size=args.batch_size, collect_workers=args.collect_workers, demo_noise=args.demo_noise,
-                    demo_expert=args.demo_expert,
+                    demo_expert=args.demo_expert, length_buckets=args.length_buckets,
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,

@@ -54,6 +54,9 @@ class Args:
     demo_expert: str = "shortest"
     """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
     room first; stored in data/demos_search)"""
+    length_buckets: int = 0
+    """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
+    with long-tailed lengths such as the searching expert's"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
     decoding: str = "greedy"
@@ -73,6 +76,7 @@ def main(args: Args) -> None:
         arch=args.arch, split=args.split, stage=args.stage, preset=args.preset, seed=args.seed, out=args.out,
         epochs=args.epochs, max_train_steps=args.max_train_steps, batch_size=args.batch_size,
         collect_workers=args.collect_workers, demo_noise=args.demo_noise, demo_expert=args.demo_expert,
+        length_buckets=args.length_buckets,
         eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,

@@ -85,7 +85,7 @@ def test_sampled_decoding_is_part_of_the_identity_and_greedy_leaves_none(finishe
     assert "stop_threshold" not in cfg.identity()
     with pytest.raises(RunError, match=r"belongs to another configuration \(differs in: stop_threshold\)"):
         run_stages(_cfg(tmp, stop_threshold=0.5), progress=False)
-    assert "demo_expert" not in cfg.identity()  # likewise the shortest-path expert's demonstrations
+    assert "demo_expert" not in cfg.identity() and "length_buckets" not in cfg.identity()  # likewise
     with pytest.raises(RunError, match=r"belongs to another configuration \(differs in: demo_expert\)"):
         run_stages(_cfg(tmp, demo_expert="search"), progress=False)
 
@@ -118,6 +118,7 @@ def test_resume_with_other_backbones_is_refused(finished_run):
     (dict(decoding="sample", temperature=0.0), "temperature must be > 0"),
     (dict(stop_threshold=1.0), r"stop threshold must be in \[0, 1\)"),
     (dict(demo_expert="oracle"), "unknown demo_expert 'oracle'"),
+    (dict(length_buckets=-1), "length_buckets must be an integer >= 0"),
     (dict(policy_overrides={"progress_loss": -1.0}), "progress_loss must be >= 0"),
     (dict(policy_overrides={"dropout_rate": 0.1}), "unknown policy config keys"),
 ])

@@ -508,3 +508,27 @@ def test_strategy_options_are_recorded():
     options = strategy.options()
     assert options["kd"] is False and options["per_category"] == 4 and options["retention"] == 0.3
     assert options["lambda_kd"] == PAPER.lambda_kd and options["lambda_fr"] == PAPER.lambda_fr
+
+
+def test_length_buckets_cover_every_trajectory_once_and_pad_less():
+    from continual.strategies.base import TrajectoryBatches
+
+    lengths = torch.randint(5, 300, (256,), generator=torch.Generator().manual_seed(1)).tolist()
+    trajectories = [TensorDict({"id": torch.full((n,), i)}, batch_size=[n]) for i, n in enumerate(lengths)]
+
+    def epoch(buckets: int) -> tuple[list[int], int]:
+        batches = TrajectoryBatches(trajectories, 16, generator=torch.Generator().manual_seed(0),
+                                    length_buckets=buckets)
+        ids, padded = [], 0
+        for batch in batches:
+            ids += batch["id"][:, 0].tolist()
+            padded += int((~batch["mask"]).sum())
+        return ids, padded
+
+    plain_ids, plain_pad = epoch(0)
+    bucket_ids, bucket_pad = epoch(8)
+    assert sorted(plain_ids) == sorted(bucket_ids) == list(range(256))  # one pass over every trajectory
+    assert bucket_pad < plain_pad / 3  # sorting within groups of 8 batches removes most of the padding
+    assert bucket_ids != sorted(bucket_ids, key=lambda i: lengths[i])  # batches still come in random order
+    with pytest.raises(ValueError, match="length_buckets must be >= 0"):
+        TrajectoryBatches(trajectories, 16, length_buckets=-1)

@@ -125,18 +125,28 @@ class TrajectoryBatches:
 
     `random_start` > 0: each trajectory, with that probability, starts at a random frame instead of its first
     (`continual.random_start.restart_trajectory`: pose re-expressed from there), drawn anew every epoch.
+
+    `length_buckets` = m > 0: the shuffled order is cut into groups of m batches, each group sorted by length
+    before it is split into batches, and the batches of the epoch shuffled again. Why: a batch is padded to
+    its longest trajectory, so with long-tailed lengths (the searching expert's: mean 82, up to 330 steps)
+    random batches are mostly padding; bucketing keeps the epoch a random pass over every trajectory while
+    padding little. 0 (the default) keeps plain shuffled batches.
     """
 
     def __init__(self, trajectories: Sequence[TensorDictBase], batch_size: int, *,
-                 generator: torch.Generator | None = None, random_start: float = 0.0) -> None:
+                 generator: torch.Generator | None = None, random_start: float = 0.0,
+                 length_buckets: int = 0) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if length_buckets < 0:
+            raise ValueError(f"length_buckets must be >= 0, got {length_buckets}")
         if not 0.0 <= random_start <= 1.0:
             raise ValueError(f"random_start must be in [0, 1], got {random_start}")
         self.trajectories = trajectories
         self.batch_size = batch_size
         self.generator = generator
         self.random_start = float(random_start)
+        self.length_buckets = int(length_buckets)
 
     def __len__(self) -> int:
         return math.ceil(len(self.trajectories) / self.batch_size)
@@ -149,10 +159,20 @@ class TrajectoryBatches:
 
         return restart_trajectory(trajectory, random_offset(int(trajectory.batch_size[0]), self.generator))
 
-    def __iter__(self) -> Iterator[TensorDict]:
+    def _batch_indices(self) -> list[list[int]]:
         order = torch.randperm(len(self.trajectories), generator=self.generator).tolist()
-        for start in range(0, len(order), self.batch_size):
-            yield collate_trajectories([self._pick(i) for i in order[start: start + self.batch_size]])
+        if self.length_buckets <= 0:
+            return [order[s: s + self.batch_size] for s in range(0, len(order), self.batch_size)]
+        group = self.batch_size * self.length_buckets
+        batches = []
+        for g in range(0, len(order), group):
+            chunk = sorted(order[g: g + group], key=lambda i: int(self.trajectories[i].batch_size[0]))
+            batches += [chunk[s: s + self.batch_size] for s in range(0, len(chunk), self.batch_size)]
+        return [batches[k] for k in torch.randperm(len(batches), generator=self.generator).tolist()]
+
+    def __iter__(self) -> Iterator[TensorDict]:
+        for indices in self._batch_indices():
+            yield collate_trajectories([self._pick(i) for i in indices])
 
 
 class MixedBatches:
