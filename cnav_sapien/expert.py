@@ -58,7 +58,8 @@ class ShortestPathExpert:
         self._plan, self._expected = [], None
 
     # ------------------------------------------------------------------ motion model
-    def _step(self, x: float, y: float, yaw: float, a: int) -> tuple[float, float, float]:
+    def next_pose(self, x: float, y: float, yaw: float, a: int) -> tuple[float, float, float]:
+        """Where movement action `a` takes (x, y, yaw): the env's exact motion model, collisions refused."""
         if a == MOVE_FORWARD:
             nx, ny = x + NAV.forward_step_m * math.cos(yaw), y + NAV.forward_step_m * math.sin(yaw)
             if self.house.geo.grid.segment_free(x, y, nx, ny):
@@ -116,7 +117,7 @@ class ShortestPathExpert:
                 break
             expansions += 1
             for a in (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT):
-                nxt = self._step(*pose, a)
+                nxt = self.next_pose(*pose, a)
                 nk = key(*nxt)
                 if nk in parents or (a == MOVE_FORWARD and nxt[:2] == pose[:2]):
                     continue
@@ -161,7 +162,7 @@ class ShortestPathExpert:
             self._expected = None
             return STOP
         action = self._plan.pop(0)
-        self._expected = self._step(x, y, yaw, action)
+        self._expected = self.next_pose(x, y, yaw, action)
         return action
 
     def act(self, pose: tuple[float, float, float, float]) -> int:
@@ -305,7 +306,7 @@ class SearchExpert:
                     continue
                 self._plan = plan
             action = self._plan.pop(0)
-            self._expected = self.finder._step(x, y, yaw, action)
+            self._expected = self.finder.next_pose(x, y, yaw, action)
             return action
 
     def optimal_action(self, pose: tuple[float, float, float, float]) -> int:
@@ -326,7 +327,7 @@ class SearchExpert:
         action = self.optimal_action(pose)
         if self.noise > 0 and action != STOP and self.rng.random() < self.noise:
             self._expected = None
-            self.finder._expected = None
+            self.finder.reset()  # both replan from wherever the random action leads
             return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
         return action
 
