@@ -30,7 +30,7 @@ from .constants import LOOK_DOWN, LOOK_UP, MOVE_FORWARD, NAV, SEARCH, STOP, TURN
 from .geometry import wrap_angle as _wrap
 from .scenes.cache import House
 
-EXPERT_VERSION = 2  # bump when the expert's actions change (2: stops 0.5 m inside the success region)
+EXPERT_VERSION = 2  # bump when either expert's actions change (2: stops 0.5 m inside the success region)
 EXPERTS = ("shortest", "search")  # the kinds `make_expert` builds; demonstrations record which one acted
 
 
