@@ -34,7 +34,26 @@ EXPERT_VERSION = 2  # bump when either expert's actions change (2: stops 0.5 m i
 EXPERTS = ("shortest", "search")  # the kinds `make_expert` builds; demonstrations record which one acted
 
 
-class ShortestPathExpert:
+class DartActing:
+    """What both experts share: `act` is `optimal_action`, or with probability `noise` a random movement
+    action (never `stop`, DART-style); the expert replans from wherever that leads (its plan follows poses)."""
+
+    noise: float
+    rng: np.random.Generator
+    _expected: tuple[float, float, float] | None
+
+    def optimal_action(self, pose: tuple[float, float, float, float]) -> int:
+        raise NotImplementedError
+
+    def act(self, pose: tuple[float, float, float, float]) -> int:
+        action = self.optimal_action(pose)
+        if self.noise > 0 and action != STOP and self.rng.random() < self.noise:
+            self._expected = None
+            return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
+        return action
+
+
+class ShortestPathExpert(DartActing):
     """Expert for one episode: `act((x, y, yaw, tilt)) -> action id`."""
 
     def __init__(self, house: House, category: str, *, noise: float = 0.0, seed: int = 0,
@@ -165,16 +184,8 @@ class ShortestPathExpert:
         self._expected = self.next_pose(x, y, yaw, action)
         return action
 
-    def act(self, pose: tuple[float, float, float, float]) -> int:
-        """The optimal action, or with probability `noise` a random movement action (never `stop`)."""
-        action = self.optimal_action(pose)
-        if self.noise > 0 and action != STOP and self.rng.random() < self.noise:
-            self._expected = None
-            return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
-        return action
 
-
-class SearchExpert:
+class SearchExpert(DartActing):
     """Expert for one episode that searches before it knows where the goal is: `act(pose) -> action id`.
 
     Searching: look around where it starts (turn left through `SEARCH.scan_deg`), then repeatedly walk to
@@ -321,15 +332,6 @@ class SearchExpert:
                 return action
             self.seen = True  # searched everywhere: walk to the nearest instance anyway
         return self.finder.optimal_action(pose)
-
-    def act(self, pose: tuple[float, float, float, float]) -> int:
-        """The optimal action, or with probability `noise` a random movement action (never `stop`)."""
-        action = self.optimal_action(pose)
-        if self.noise > 0 and action != STOP and self.rng.random() < self.noise:
-            self._expected = None
-            self.finder.reset()  # both replan from wherever the random action leads
-            return int(self.rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
-        return action
 
 
 def make_expert(kind: str, house: House, category: str, **kwargs) -> ShortestPathExpert | SearchExpert:
