@@ -34,6 +34,11 @@ EXPERT_VERSION = 2  # bump when either expert's actions change (2: stops 0.5 m i
 EXPERTS = ("shortest", "search")  # the kinds `make_expert` builds; demonstrations record which one acted
 
 
+def _same_pose(here: tuple[float, float, float], expected: tuple[float, float, float] | None) -> bool:
+    """Whether the agent is where the plan said it would be (so the plan still holds)."""
+    return expected is not None and all(abs(a - b) < 1e-6 for a, b in zip(here, expected, strict=True))
+
+
 class DartActing:
     """What both experts share: `act` is `optimal_action`, or with probability `noise` a random movement
     action (never `stop`, DART-style); the expert replans from wherever that leads (its plan follows poses)."""
@@ -165,8 +170,7 @@ class ShortestPathExpert(DartActing):
         if abs(tilt) > 1e-3:  # level the camera first
             return LOOK_DOWN if tilt > 0 else LOOK_UP
         here = (x, y, yaw)
-        on_plan = self._expected is not None and all(
-            abs(a - b) < 1e-6 for a, b in zip(here, self._expected, strict=True))
+        on_plan = _same_pose(here, self._expected)
         if not on_plan:
             if self._in_stop_region(x, y):
                 self._plan = self._facing_actions(x, y, yaw)
@@ -209,6 +213,7 @@ class SearchExpert(DartActing):
         self.tolerance = waypoint_tolerance_m
         self.targets = self.finder.targets
         self.waypoints = self._room_waypoints()
+        self._fields: dict[int, np.ndarray] = {}  # room -> geodesic field to its waypoint (replans reuse it)
         self.reset()
 
     def reset(self) -> None:
@@ -276,7 +281,9 @@ class SearchExpert(DartActing):
 
     def _plan_to(self, room: int, x: float, y: float, yaw: float) -> list[int] | None:
         wx, wy = self.waypoints[room]
-        field = self.house.geo.point_distance_field(wx, wy)
+        if room not in self._fields:
+            self._fields[room] = self.house.geo.point_distance_field(wx, wy)
+        field = self._fields[room]
         found = self.finder.search_poses(x, y, yaw, field,
                                          lambda px, py: math.hypot(px - wx, py - wy) <= self.tolerance)
         return None if found is None else found[0]
@@ -307,8 +314,7 @@ class SearchExpert(DartActing):
                 self._expected = None
                 return TURN_LEFT
             here = (x, y, yaw)
-            on_plan = self._expected is not None and self._plan and all(
-                abs(a - b) < 1e-6 for a, b in zip(here, self._expected, strict=True))
+            on_plan = bool(self._plan) and _same_pose(here, self._expected)
             if not on_plan:
                 plan = self._plan_to(self._goal_room, x, y, yaw)
                 if not plan:  # unreachable waypoint: skip that room
