@@ -31,6 +31,7 @@ from torch import nn
 from cnav_sapien.constants import NO_PREV_ACTION, NUM_CATEGORIES, PAPER
 
 from .bev_map import BEV_CHANNELS
+from .goal_cues import CUE_DIM, GoalDetector
 
 GOAL_KINDS = ("text", "learned")
 
@@ -67,11 +68,15 @@ class MultimodalEncoder(nn.Module):
         feature_dropout: dropout on the cached backbone features before their projections, in training only.
             Why: a few hundred demonstrations let the decoder memorise house-specific feature patterns; dropping
             feature entries pushes it toward the redundant, semantic ones that carry over to unseen houses.
+        goal_detector / cue_dim: a frozen `GoalDetector` whose goal-category answer (`cue_vector`, from the
+            raw cached features) is projected to `cue_dim` and concatenated as the part "goal_cues" (None: no
+            such part, the paper's encoder). It needs the goal, so it works with `goal=None` (LLM) as well.
     """
 
     def __init__(self, *, rgb_dim: int, depth_dim: int, proj_dims: Sequence[int] = PAPER.proj_dims,
                  goal: str | None = "text", goal_table: torch.Tensor | None = None, bev_dim: int = 0,
-                 bev_channels: int = len(BEV_CHANNELS), bev_size: int = 32, feature_dropout: float = 0.0):
+                 bev_channels: int = len(BEV_CHANNELS), bev_size: int = 32, feature_dropout: float = 0.0,
+                 goal_detector: GoalDetector | None = None, cue_dim: int = 32):
         super().__init__()
         self.feature_dropout = nn.Dropout(feature_dropout)
         if goal is not None and goal not in GOAL_KINDS:
@@ -92,12 +97,16 @@ class MultimodalEncoder(nn.Module):
         elif goal == "learned":
             self.goal = nn.Embedding(NUM_CATEGORIES, proj_dims[4])
         self.bev = BevMapEncoder(channels=bev_channels, size=bev_size, out_dim=bev_dim) if bev_dim else None
+        self.goal_detector = goal_detector
+        self.goal_cues = nn.Linear(CUE_DIM, cue_dim) if goal_detector is not None else None
         self.parts = {"rgb": proj_dims[0], "depth": proj_dims[1], "pose": proj_dims[2],
                       "prev_action": proj_dims[3]}
         if goal is not None:
             self.parts["goal"] = proj_dims[4]
         if bev_dim:
             self.parts["bev"] = bev_dim
+        if goal_detector is not None:
+            self.parts["goal_cues"] = cue_dim
         self.out_dim = sum(self.parts.values())
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -115,4 +124,7 @@ class MultimodalEncoder(nn.Module):
         if self.bev is not None:
             bev = obs["bev_map"]
             parts.append(self.bev(bev.reshape(-1, *bev.shape[-3:])).reshape(*lead, -1))
+        if self.goal_detector is not None:
+            cues = self.goal_detector.cue_vector(rgb, obs["depth_feat"], obs["objectgoal"].reshape(lead))
+            parts.append(self.goal_cues(cues))
         return torch.cat(parts, dim=-1)

@@ -74,6 +74,12 @@ class PolicyConfig:
     llm_intermediate: int = 688
     tokenizer_path: str | None = None
     """tokenizer of the small LLM; None: the shipped assets/tokenizer/"""
+    goal_cues: bool = False
+    """add the frozen goal detector's answer for the goal category to h_t (`agents.goal_cues`; False: the
+    paper's encoder). The detector comes from the backbones' folder when training starts and is stored in the
+    checkpoint"""
+    goal_cues_dim: int = 32
+    """size of the projected goal cues inside h_t"""
     progress_loss: float = 0.0
     """weight of the auxiliary goal-proximity loss (`agents.bc.progress_loss`; 0: off, the paper's objective)"""
     progress_horizon: float = 5.0

@@ -56,16 +56,12 @@ def _cache_matches_houses(house_seed: torch.Tensor, preset: str, houses: int | N
     return cached <= wanted and len(cached) >= 0.5 * len(wanted)
 
 
-def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
-                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
-                            augment: bool = False, val_houses: int = 0, houses: int | None = None) -> dict:
-    """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
-    `val_houses` houses, validate on those, save to `out_dir`; returns the summary. `houses`: render from
-    that many pretraining houses instead of the preset's `pretrain_houses` (a cache from other houses is
-    re-rendered)."""
+def load_or_render_frames(preset: str, frames: int, *, seed: int = 0, frames_cache: Path | None = None,
+                          houses: int | None = None) -> dict[str, torch.Tensor]:
+    """`frames` labelled frames of the preset's pretraining houses: from `frames_cache` when it holds at least
+    that many frames of the same label set and houses, else rendered (and written to the cache)."""
     from cnav_sapien.pretrain_frames import render_pretrain_frames
 
-    t0 = time.perf_counter()
     data = None
     if frames_cache is not None and Path(frames_cache).exists():
         data = torch.load(frames_cache, weights_only=True)
@@ -82,6 +78,18 @@ def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: 
         if frames_cache is not None:
             Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)
             torch.save(data, frames_cache)
+    return data
+
+
+def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
+                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
+                            augment: bool = False, val_houses: int = 0, houses: int | None = None) -> dict:
+    """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
+    `val_houses` houses, validate on those, save to `out_dir`; returns the summary. `houses`: render from
+    that many pretraining houses instead of the preset's `pretrain_houses` (a cache from other houses is
+    re-rendered)."""
+    t0 = time.perf_counter()
+    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache, houses=houses)
     render_s = time.perf_counter() - t0
     train, val = split_by_house(data, val_houses)
     seeds = sorted({int(s) for s in train["house_seed"]})
@@ -92,6 +100,30 @@ def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: 
     summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(train_s, 1),
                     "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset,
                     "val_house_seeds": sorted({int(s) for s in val["house_seed"]})})
+    return summary
+
+
+def build_goal_detector(backbones_dir: Path = DEFAULT_BACKBONES_DIR, *, preset: str = "small", frames: int = 14000,
+                        seed: int = 0, frames_cache: Path | None = None, val_houses: int = 0, epochs: int = 40,
+                        save: bool = True) -> dict:
+    """Fit the goal detector (`agents.goal_cues`) on the frozen features of the backbones in `backbones_dir`
+    over labelled pretraining frames (all but the last `val_houses` houses; held-out metrics on those) and,
+    with `save`, write it beside the backbones. Returns the fit summary."""
+    from .goal_cues import fit_goal_detector, save_goal_detector
+
+    t0 = time.perf_counter()
+    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache)
+    render_s = time.perf_counter() - t0
+    train, val = split_by_house(data, val_houses)
+    backbones = load_backbones(backbones_dir)
+    detector, summary = fit_goal_detector(backbones, train, epochs=epochs, seed=seed,
+                                          val_frames=val if val_houses else None)
+    seeds = sorted({int(s) for s in train["house_seed"]})
+    summary.update({"preset": preset, "frames": len(train["rgb"]), "render_seconds": round(render_s, 1),
+                    "fit_seconds": round(time.perf_counter() - t0 - render_s, 1),
+                    "val_house_seeds": sorted({int(s) for s in val["house_seed"]})})
+    if save:
+        save_goal_detector(backbones_dir, detector, data_seeds=seeds, fit=summary)
     return summary
 
 

@@ -20,6 +20,7 @@ from .decoders.rnn import RNNDecoder
 from .decoders.transformer import TransformerDecoder
 from .encoder import MultimodalEncoder
 from .files import GOAL_EMBEDDINGS_PATH, TOKENIZER_DIR
+from .goal_cues import GoalDetector, load_goal_detector
 from .goal_text import load_goal_embeddings
 from .policy import NavPolicy, PolicyConfig, PolicyError
 
@@ -33,10 +34,15 @@ def check_arch(arch: str) -> str:
 
 
 def make_encoder(arch: str, config: PolicyConfig) -> MultimodalEncoder:
+    """The arch's encoder; with `config.goal_cues` its goal detector is empty (unfitted) until
+    `load_goal_cues` or a checkpoint's state dict fills it."""
     check_arch(arch)
+    cues = dict(goal_detector=GoalDetector(config.rgb_dim, config.depth_dim) if config.goal_cues else None,
+                cue_dim=config.goal_cues_dim)
     if arch == "llm":
         return MultimodalEncoder(rgb_dim=config.rgb_dim, depth_dim=config.depth_dim,
-                                 proj_dims=PAPER.proj_dims_llm, goal=None, feature_dropout=config.feature_dropout)
+                                 proj_dims=PAPER.proj_dims_llm, goal=None, feature_dropout=config.feature_dropout,
+                                 **cues)
     table = None
     if config.goal_embedding == "text":
         table = load_goal_embeddings(Path(config.goal_embeddings_path or GOAL_EMBEDDINGS_PATH))
@@ -44,7 +50,16 @@ def make_encoder(arch: str, config: PolicyConfig) -> MultimodalEncoder:
         rgb_dim=config.rgb_dim, depth_dim=config.depth_dim, proj_dims=PAPER.proj_dims,
         goal=config.goal_embedding, goal_table=table, bev_dim=config.bev_dim if arch == "bev" else 0,
         bev_channels=config.bev_channels, bev_size=config.bev_size, feature_dropout=config.feature_dropout,
+        **cues,
     )
+
+
+def load_goal_cues(policy: NavPolicy, backbones_dir: str | Path) -> NavPolicy:
+    """Fill a fresh `goal_cues` policy's detector from the one fitted to the backbones in `backbones_dir`
+    (hash-checked); a policy without goal cues is returned unchanged."""
+    if policy.encoder.goal_detector is not None:
+        policy.encoder.goal_detector.load_heads(load_goal_detector(backbones_dir))
+    return policy
 
 
 def make_policy(arch: str, config: PolicyConfig | None = None) -> NavPolicy:

@@ -102,10 +102,10 @@ class RunConfig:
         return d
 
 
-def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0) -> dict:
+def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False) -> dict:
     """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults (so a
     run without them keeps the identity of run folders written before the options existed)."""
-    given = {"feature_dropout": feature_dropout, "progress_loss": progress_loss}
+    given = {"feature_dropout": feature_dropout, "progress_loss": progress_loss, "goal_cues": goal_cues}
     return {k: v for k, v in given.items() if v}
 
 
@@ -190,12 +190,32 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     return run_dir
 
 
-def load_backbones_for(cfg: RunConfig):
-    from agents.backbones import load_backbones
+def backbones_dir(cfg: RunConfig | SingleStageConfig) -> Path:
     from agents.pretrain import DEFAULT_BACKBONES_DIR
 
-    path = Path(cfg.backbones) if cfg.backbones else DEFAULT_BACKBONES_DIR
-    return load_backbones(path)
+    return Path(cfg.backbones) if cfg.backbones else DEFAULT_BACKBONES_DIR
+
+
+def load_backbones_for(cfg: RunConfig):
+    from agents.backbones import load_backbones
+
+    return load_backbones(backbones_dir(cfg))
+
+
+def goal_detector_for(cfg: RunConfig | SingleStageConfig) -> dict | None:
+    """The goal detector fitted to the run's backbones when its policy has goal cues (checked before any data
+    is collected or encoded, so a missing detector is one line up front), else None."""
+    from agents.goal_cues import load_goal_detector
+
+    return load_goal_detector(backbones_dir(cfg)) if cfg.policy_overrides.get("goal_cues") else None
+
+
+def new_policy(arch: str, backbones, overrides: dict, detector: dict | None):
+    """A freshly initialised policy for features of `backbones`, its goal detector filled when it has one."""
+    policy = make_policy(arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **overrides))
+    if detector is not None:
+        policy.encoder.goal_detector.load_heads(detector)
+    return policy
 
 
 def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
@@ -253,9 +273,9 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(cfg)  # after the seed, as before: building the CNNs draws random numbers
+    detector = goal_detector_for(cfg)
     run_dir = prepare_run_dir(cfg, backbone_id(backbones))
-    config = PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides)
-    policy = make_policy(cfg.arch, config)
+    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
                              **_strategy_options(cfg, preset))
     stage_results: list[dict] = []
@@ -468,9 +488,9 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                         random_start=cfg.random_start, length_buckets=cfg.length_buckets)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
+    detector = goal_detector_for(cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
-    policy = make_policy(cfg.arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim,
-                                                **cfg.policy_overrides))
+    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     batch_size = cfg.batch_size or preset.batch_size
     steps = _train_steps(cfg, preset, len(data.batches(batch_size)))
     lr = _learning_rate(cfg)

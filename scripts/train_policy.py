@@ -48,6 +48,9 @@ class Args:
     """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
     progress_loss: float = 0.0
     """weight of an auxiliary goal-proximity loss on the encoder's features (0: off, the paper's objective)"""
+    goal_cues: bool = False
+    """add the frozen goal detector's answer for the goal (visible? how far? which side?) to the encoder
+    (needs scripts/fit_goal_detector.py's output beside the backbones; off: the paper's encoder)"""
     demo_noise: float | None = None
     """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
     ones must have the same)"""
@@ -81,7 +84,8 @@ def main(args: Args) -> None:
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
         decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
-        policy_overrides=policy_overrides(feature_dropout=args.feature_dropout, progress_loss=args.progress_loss)))
+        policy_overrides=policy_overrides(feature_dropout=args.feature_dropout, progress_loss=args.progress_loss,
+                                          goal_cues=args.goal_cues)))
     print(format_single_stage_table(summary))
 
 
