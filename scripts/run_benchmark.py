@@ -39,8 +39,12 @@ class Args:
     demo_expert: str = "shortest"
     """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
     room first; stored in data/demos_search)"""
+    length_buckets: int = 0
+    """sort training batches by trajectory length in groups of this many batches (0: off)"""
     backbones: str | None = None
     """folder of backbone weights (default: the shipped assets/backbones)"""
+    goal_cues: bool = False
+    """add the frozen goal detector's answer for the goal to the encoder (see train_policy.py --goal-cues)"""
     share_first_stage: bool = False
     """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
     decoding: str = "greedy"
@@ -54,10 +58,11 @@ class Args:
 
 def main(args: Args) -> None:
     from continual.benchmark import run_benchmark
-    from continual.runner import RunConfig
+    from continual.runner import RunConfig, policy_overrides
 
     base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
                      demo_noise=args.demo_noise, demo_expert=args.demo_expert, backbones=args.backbones,
+                     length_buckets=args.length_buckets, policy_overrides=policy_overrides(goal_cues=args.goal_cues),
                      decoding=args.decoding,
                      temperature=args.temperature, stop_threshold=args.stop_threshold)
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,

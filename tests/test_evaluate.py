@@ -250,3 +250,56 @@ def test_outcome_counts_split_failures_into_false_stops_and_time_outs():
     assert format_outcomes(counts) == ("outcomes: 1 success, 4 false stops (2.0 m from the goal on average, "
                                        "median 25 steps; 1 under 0.5 m short), 1 time-outs of 6 episodes")
     assert outcome_counts([])["false_stop_mean_distance_m"] is None
+
+
+class TeacherForced:
+    """Wraps a policy: records its logits at every step of the evaluation loop but takes `actions` instead."""
+
+    def __init__(self, policy, actions: list[int]):
+        self.policy, self.actions, self.logits = policy, actions, []
+        self.arch = policy.arch
+
+    def parameters(self):
+        return self.policy.parameters()
+
+    def initial_state(self, batch_size: int):
+        return self.policy.initial_state(batch_size)
+
+    def act(self, step_obs, state):
+        logits, state = self.policy.act(step_obs, state)
+        self.logits.append(logits[0].clone())
+        forced = torch.full_like(logits, -1e9)
+        forced[:, self.actions[len(self.logits) - 1]] = 0.0
+        return forced, state
+
+
+@pytest.mark.parametrize("arch", ["rnn", "bev"])
+def test_rollout_feeds_the_policy_what_training_fed_it(backbones, arch, tmp_path, monkeypatch):
+    """Replaying a demonstration through the evaluation loop (its train house, its actions forced) gives the
+    policy exactly the inputs of that trajectory's cached training batch (frames, features, pose, previous
+    actions, bev map): the step-by-step logits equal the sequence forward pass on the feature cache."""
+    from agents.feature_cache import FeatureCache, build_feature_cache
+    from cnav_sapien.demos import collect_demos, load_stage
+    from cnav_sapien.episodes import get_episodes
+
+    monkeypatch.setenv("CNAV_DATA", str(tmp_path))
+    collect_demos("hm3d", "tiny", (1,), workers=1, library="procedural", progress=False)
+    traj = next(iter(load_stage("hm3d", "tiny", 1, library="procedural").iter_trajectories()))
+    index = int(traj["episode_index"][0])
+    episode = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[index]
+    assert index == 0  # the first train episode, so episodes_limit=1 of its category plays it
+    build_feature_cache([traj], backbones, tmp_path / "features", with_bev=arch == "bev")
+    batch = FeatureCache(tmp_path / "features").trajectory(0).unsqueeze(0)
+    batch["mask"] = torch.ones(batch.shape, dtype=torch.bool)
+    if arch == "bev":
+        batch["bev_map"] = batch["bev_map"].float()
+    policy = walking_policy(arch).eval()
+    forced = TeacherForced(policy, traj["action"].tolist())
+    result = evaluate_policy(forced, backbones, split="hm3d", preset="tiny", categories=[episode.goal_category],
+                             stages=[1], episodes_limit=1, house_range="train", library="procedural",
+                             progress=False)
+    assert [r.episode_id for r in result.episodes] == [episode.episode_id]
+    assert result.episodes[0].success and result.episodes[0].steps == traj.shape[0]
+    with torch.no_grad():
+        sequence = policy(batch)["logits"][0]
+    torch.testing.assert_close(torch.stack(forced.logits), sequence, rtol=0, atol=1e-4)
