@@ -13,10 +13,11 @@ from pathlib import Path
 import tyro
 
 from cnav_sapien.cli import run_cli
+from continual.cli_options import DecodingOptions
 
 
 @dataclass
-class Args:
+class Args(DecodingOptions):
     checkpoint: Path | None = None
     """policy checkpoint written by agents.bc.save_policy (give this or --baseline)"""
     baseline: str | None = None
@@ -58,12 +59,6 @@ class Args:
     """write <episode_id>.mp4 (RGB | depth) here"""
     topdown_dir: Path | None = None
     """write <episode_id>.png (top-down path) here"""
-    decoding: str = "greedy"
-    """greedy (argmax, the paper's) or sample (from softmax(logits / temperature), seeded per episode)"""
-    temperature: float = 1.0
-    """softmax temperature of --decoding sample"""
-    stop_threshold: float = 0.0
-    """take stop only where its probability is at least this (0: never override; choose it on --house-range val)"""
     out: Path | None = None
     """write the result JSON here"""
     json: bool = False

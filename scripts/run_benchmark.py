@@ -11,10 +11,11 @@ from dataclasses import dataclass
 import tyro
 
 from cnav_sapien.cli import run_cli
+from continual.cli_options import DecodingOptions, DemoOptions, TrainingOptions
 
 
 @dataclass
-class Args:
+class Args(TrainingOptions, DemoOptions, DecodingOptions):
     archs: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")
     """decoders to run"""
     methods: tuple[str, ...] = ("finetune", "lora", "lwf", "merge", "replay", "cnav")
@@ -34,37 +35,18 @@ class Args:
     """BC epochs per stage (default: the preset's)"""
     eval_episodes_per_category: int | None = None
     """evaluate at most this many episodes per seen category after each stage (default: all of the preset's)"""
-    demo_noise: float | None = None
-    """DART noise of the demonstrations (default: the preset's)"""
-    demo_expert: str = "shortest"
-    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
-    room first; stored in data/demos_search)"""
-    length_buckets: int = 0
-    """sort training batches by trajectory length in groups of this many batches (0: off)"""
-    backbones: str | None = None
-    """folder of backbone weights (default: the shipped assets/backbones)"""
-    goal_cues: bool = False
-    """add the frozen goal detector's answer for the goal to the encoder (see train_policy.py --goal-cues)"""
     share_first_stage: bool = False
     """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
-    decoding: str = "greedy"
-    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
-    temperature), seeded per episode)"""
-    temperature: float = 1.0
-    """softmax temperature of --decoding sample"""
-    stop_threshold: float = 0.0
-    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
     from continual.benchmark import run_benchmark
-    from continual.runner import RunConfig, policy_overrides
+    from continual.runner import RunConfig
 
     base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
                      demo_noise=args.demo_noise, demo_expert=args.demo_expert, backbones=args.backbones,
-                     length_buckets=args.length_buckets, policy_overrides=policy_overrides(goal_cues=args.goal_cues),
-                     decoding=args.decoding,
-                     temperature=args.temperature, stop_threshold=args.stop_threshold)
+                     length_buckets=args.length_buckets, policy_overrides=args.policy_overrides(),
+                     **args.decoding_kwargs())
     out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
                             seeds=list(args.seeds), workers=args.workers, out=args.out, base=base,
                             share_first_stage=args.share_first_stage)

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 import tyro
 
 from cnav_sapien.cli import run_cli
+from continual.cli_options import DecodingOptions, DemoOptions, TrainingOptions
 
 
 @dataclass
-class Args:
+class Args(TrainingOptions, DemoOptions, DecodingOptions):
     arch: str = "llm"
     """decoder: rnn, transformer, bev, llm"""
     method: str = "cnav"
@@ -46,40 +47,15 @@ class Args:
     """worker processes evaluating episodes"""
     eval_episodes_per_category: int | None = None
     """evaluate at most this many episodes per category (default: all of the preset's)"""
-    backbones: str | None = None
-    """folder of backbone weights (default: the shipped assets/backbones)"""
-    feature_dropout: float = 0.0
-    """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
-    progress_loss: float = 0.0
-    """weight of an auxiliary goal-proximity loss on the encoder's features (0: off, the paper's objective)"""
-    goal_cues: bool = False
-    """add the frozen goal detector's answer for the goal (visible? how far? which side?) to the encoder
-    (needs scripts/fit_goal_detector.py's output beside the backbones; off: the paper's encoder)"""
-    demo_noise: float | None = None
-    """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
-    ones must have the same)"""
-    demo_expert: str = "shortest"
-    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
-    room first; stored in data/demos_search)"""
-    length_buckets: int = 0
-    """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
-    with long-tailed lengths such as the searching expert's"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
     first_stage_from: str | None = None
     """a run folder of the same configuration but another method whose finished stage 1 this run adopts
     instead of training it again (stage 1 is plain BC for every method); done.json records it"""
-    decoding: str = "greedy"
-    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
-    temperature), seeded per episode)"""
-    temperature: float = 1.0
-    """softmax temperature of --decoding sample"""
-    stop_threshold: float = 0.0
-    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
-    from continual.runner import RunConfig, policy_overrides, run_stages
+    from continual.runner import RunConfig, run_stages
     from continual.tables import format_results_table
 
     cfg = RunConfig(arch=args.arch, method=args.method, ablations=args.ablation, split=args.split,
@@ -90,10 +66,7 @@ def main(args: Args) -> None:
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,
-                    decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
-                    policy_overrides=policy_overrides(feature_dropout=args.feature_dropout,
-                                                     progress_loss=args.progress_loss,
-                                                     goal_cues=args.goal_cues))
+                    policy_overrides=args.policy_overrides(), **args.decoding_kwargs())
     results = run_stages(cfg)
     print(format_results_table(results))
 

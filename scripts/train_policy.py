@@ -10,10 +10,11 @@ from dataclasses import dataclass
 import tyro
 
 from cnav_sapien.cli import run_cli
+from continual.cli_options import DecodingOptions, DemoOptions, TrainingOptions
 
 
 @dataclass
-class Args:
+class Args(TrainingOptions, DemoOptions, DecodingOptions):
     arch: str = "transformer"
     """decoder: rnn, transformer, bev, llm"""
     split: str = "hm3d"
@@ -42,37 +43,12 @@ class Args:
     """also evaluate the random and forward-until-blocked baselines"""
     eval_house_range: str = "eval"
     """eval (unseen houses: the benchmark) or val (unseen houses, train furniture: for choosing settings)"""
-    backbones: str | None = None
-    """folder of backbone weights (default: the shipped assets/backbones)"""
-    feature_dropout: float = 0.0
-    """dropout on the cached backbone features in the encoder while training (0: the paper's encoder)"""
-    progress_loss: float = 0.0
-    """weight of an auxiliary goal-proximity loss on the encoder's features (0: off, the paper's objective)"""
-    goal_cues: bool = False
-    """add the frozen goal detector's answer for the goal (visible? how far? which side?) to the encoder
-    (needs scripts/fit_goal_detector.py's output beside the backbones; off: the paper's encoder)"""
-    demo_noise: float | None = None
-    """DART noise of the demonstrations collected when missing (default: the preset's, small 0.2; collected
-    ones must have the same)"""
-    demo_expert: str = "shortest"
-    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
-    room first; stored in data/demos_search)"""
-    length_buckets: int = 0
-    """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
-    with long-tailed lengths such as the searching expert's"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
-    decoding: str = "greedy"
-    """how evaluation picks the policy's actions: greedy (argmax, the paper's) or sample (softmax(logits /
-    temperature), seeded per episode)"""
-    temperature: float = 1.0
-    """softmax temperature of --decoding sample"""
-    stop_threshold: float = 0.0
-    """evaluation takes stop only where its probability is at least this (0: never overrides)"""
 
 
 def main(args: Args) -> None:
-    from continual.runner import SingleStageConfig, policy_overrides, train_single_stage
+    from continual.runner import SingleStageConfig, train_single_stage
     from continual.tables import format_single_stage_table
 
     summary = train_single_stage(SingleStageConfig(
@@ -83,9 +59,7 @@ def main(args: Args) -> None:
         eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
-        decoding=args.decoding, temperature=args.temperature, stop_threshold=args.stop_threshold,
-        policy_overrides=policy_overrides(feature_dropout=args.feature_dropout, progress_loss=args.progress_loss,
-                                          goal_cues=args.goal_cues)))
+        policy_overrides=args.policy_overrides(), **args.decoding_kwargs()))
     print(format_single_stage_table(summary))
 
 
