@@ -58,6 +58,49 @@ def bc_loss(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor,
     return (per_step.sum(1)[rows] / lengths[rows]).mean()
 
 
+def teacher_forced_metrics(policy: NavPolicy, batches: Iterable[Mapping[str, torch.Tensor]]) -> dict[str, float]:
+    """How well `policy` fits demonstrations when fed *their* observations (no closed loop): per-step
+    accuracy of the argmax against the demonstrated action, the same on inflection steps (a_t != a_{t-1}),
+    the BC loss, the share of trajectories whose final `stop` is predicted, and the share with a premature
+    `stop` (argmax `stop` at any earlier step, where the closed-loop policy would end the episode).
+
+    Why: set against the closed-loop SR on the same training episodes, it tells compounding errors (the
+    policy leaves the demonstrated states) from not fitting the demonstrations at all.
+    """
+    from cnav_sapien.constants import STOP
+
+    was = policy.training
+    policy.eval()
+    steps = correct = inflections = inflection_correct = rows = final_stop = premature = 0
+    loss_sum = 0.0
+    with torch.no_grad():
+        for batch in batches:
+            logits = policy(batch)["logits"]
+            mask, actions = batch["mask"].bool(), batch["action"].long()
+            pred = logits.argmax(-1)
+            hit = (pred == actions) & mask
+            prev = torch.cat([actions[:, :1], actions[:, :-1]], dim=1)
+            turn = (actions != prev) & mask
+            turn[:, 0] = False
+            lengths = mask.sum(1)
+            valid = lengths > 0
+            last = (lengths - 1).clamp(min=0)
+            is_stop = pred == STOP
+            before = torch.arange(mask.shape[1]).unsqueeze(0) < last.unsqueeze(1)
+            steps += int(mask.sum())
+            correct += int(hit.sum())
+            inflections += int(turn.sum())
+            inflection_correct += int((hit & turn).sum())
+            rows += int(valid.sum())
+            final_stop += int(is_stop.gather(1, last.unsqueeze(1)).squeeze(1)[valid].sum())
+            premature += int((is_stop & before & mask).any(1)[valid].sum())
+            loss_sum += float(bc_loss(logits, actions, mask)) * int(valid.sum())
+    policy.train(was)
+    return {"trajectories": rows, "steps": steps, "accuracy": correct / max(1, steps),
+            "inflection_accuracy": inflection_correct / max(1, inflections), "bc_loss": loss_sum / max(1, rows),
+            "final_stop_predicted": final_stop / max(1, rows), "premature_stop": premature / max(1, rows)}
+
+
 def progress_targets(mask: torch.Tensor, horizon: float) -> torch.Tensor:
     """Goal proximity [B, T] of whole (right-padded) trajectories: exp(-(steps left until the final `stop`) /
     horizon), 1 at the stop frame; 0 on padding. Rows must end at their trajectory's stop (as

@@ -22,7 +22,7 @@ from agents.bc import (
 from agents.policy import PolicyConfig
 from agents.registry import ARCHS, make_policy
 from agents.synthetic import random_batch, toy_batch
-from cnav_sapien.constants import PAPER
+from cnav_sapien.constants import NUM_ACTIONS, PAPER
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -186,3 +186,30 @@ def test_checkpoint_refuses_corrupt_files(tmp_path):
 def test_save_refuses_a_foreign_config(tmp_path):
     with pytest.raises(PolicyCheckpointError, match="is not the policy's own config"):
         save_policy(tmp_path / "p.pt", make_policy("rnn", TINY), PolicyConfig())
+
+
+class FixedLogits(torch.nn.Module):
+    """A stand-in policy whose logits pick the given actions."""
+
+    def __init__(self, picks: torch.Tensor):
+        super().__init__()
+        self.picks = picks
+
+    def forward(self, batch):
+        return {"logits": torch.nn.functional.one_hot(self.picks, NUM_ACTIONS).float() * 10.0}
+
+
+def test_teacher_forced_metrics_count_steps_inflections_and_stops():
+    from agents.bc import teacher_forced_metrics
+
+    # row 0 (4 steps): one wrong step, a premature stop at t=1, its final stop; row 1 (2 steps, then padding
+    # the policy would stop on): final stop missed, padding never counts
+    actions = torch.tensor([[1, 1, 2, 0], [3, 0, 0, 0]])
+    picks = torch.tensor([[1, 0, 2, 0], [3, 1, 0, 0]])
+    mask = torch.tensor([[True, True, True, True], [True, True, False, False]])
+    metrics = teacher_forced_metrics(FixedLogits(picks), [{"action": actions, "mask": mask}])
+    assert (metrics["trajectories"], metrics["steps"]) == (2, 6)
+    assert metrics["accuracy"] == pytest.approx(4 / 6)
+    assert metrics["inflection_accuracy"] == pytest.approx(2 / 3)  # 1->2, 2->0 right; 3->0 wrong
+    assert metrics["final_stop_predicted"] == 0.5 and metrics["premature_stop"] == 0.5
+    assert metrics["bc_loss"] > 0

@@ -37,3 +37,13 @@ def test_defaults_leave_the_paper_policy_and_greedy_decoding():
     assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0}
     args = tyro.cli(script_args("evaluate_policy"), args=["--decoding", "sample"])
     assert args.decoding_kwargs()["decoding"] == "sample"
+
+
+def test_teacher_forcing_script_refuses_a_missing_checkpoint_in_one_line(tmp_path):
+    import subprocess
+
+    proc = subprocess.run([sys.executable, str(SCRIPTS / "teacher_forcing.py"), "--checkpoint",
+                           str(tmp_path / "none.pt"), "--preset", "tiny"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "none.pt" in lines[0]
