@@ -420,30 +420,39 @@ def save_backbones(out_dir: str | Path, backbones: FrozenBackbones, *, data_seed
     return out_dir
 
 
-def read_manifest(weights_dir: str | Path) -> dict:
-    path = Path(weights_dir) / MANIFEST_FILE
+def read_json_manifest(path: Path, expected_format: str, what: str) -> dict:
+    """A JSON manifest of `expected_format` at `path`; one-line `BackboneError` naming `what` otherwise."""
     if not path.is_file():
-        raise BackboneError(f"backbone manifest {path} not found")
+        raise BackboneError(f"{what} manifest {path} not found")
     try:
         manifest = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise BackboneError(f"backbone manifest {path} is not valid JSON ({e.msg})") from None
-    if manifest.get("format") != BACKBONE_FORMAT:
-        raise BackboneError(f"backbone manifest {path} has format {manifest.get('format')!r} "
-                            f"(expected {BACKBONE_FORMAT!r})")
+        raise BackboneError(f"{what} manifest {path} is not valid JSON ({e.msg})") from None
+    if manifest.get("format") != expected_format:
+        raise BackboneError(f"{what} manifest {path} has format {manifest.get('format')!r} "
+                            f"(expected {expected_format!r})")
     return manifest
+
+
+def check_weights_file(weights: Path, sha256: str, what: str) -> None:
+    """`weights` exists and hashes to the manifest's `sha256`; one-line `BackboneError` otherwise."""
+    if not weights.is_file():
+        raise BackboneError(f"{what} weights {weights} not found")
+    digest = sha256_file(weights)
+    if digest != sha256:
+        raise BackboneError(f"{what} weights {weights} sha256 {digest[:12]}... does not match the manifest's "
+                            f"{sha256[:12]}... (corrupt or replaced file)")
+
+
+def read_manifest(weights_dir: str | Path) -> dict:
+    return read_json_manifest(Path(weights_dir) / MANIFEST_FILE, BACKBONE_FORMAT, "backbone")
 
 
 def load_backbones(weights_dir: str | Path, *, device: str | torch.device = "cpu") -> FrozenBackbones:
     """Small backbones from `weights_dir` (written by `save_backbones`), frozen; checks the sha256 first."""
     manifest = read_manifest(weights_dir)
     weights = Path(weights_dir) / manifest["weights"]
-    if not weights.is_file():
-        raise BackboneError(f"backbone weights {weights} not found")
-    digest = sha256_file(weights)
-    if digest != manifest["sha256"]:
-        raise BackboneError(f"backbone weights {weights} sha256 {digest[:12]}... does not match the manifest's "
-                            f"{manifest['sha256'][:12]}... (corrupt or replaced file)")
+    check_weights_file(weights, manifest["sha256"], "backbone")
     backbones = small_backbones(SmallBackboneConfig.from_dict(manifest["config"]))
     backbones.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
     return backbones.to(device).eval().requires_grad_(False)

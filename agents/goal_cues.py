@@ -34,7 +34,14 @@ from tqdm import tqdm
 from cnav_sapien.constants import NUM_CATEGORIES
 from cnav_sapien.fileio import atomic_write_bytes
 
-from .backbones import BackboneError, BackbonePretrainObjective, FrozenBackbones, read_manifest
+from .backbones import (
+    BackboneError,
+    BackbonePretrainObjective,
+    FrozenBackbones,
+    check_weights_file,
+    read_json_manifest,
+    read_manifest,
+)
 from .files import atomic_torch_save, sha256_file
 
 DETECTOR_FORMAT = "cnav-goal-detector/1"
@@ -202,23 +209,12 @@ def load_goal_detector(backbones_dir: str | Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise BackboneError(f"no goal detector in {backbones_dir} (fit one: python scripts/fit_goal_detector.py "
                             f"--backbones {backbones_dir})")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise BackboneError(f"goal detector manifest {path} is not valid JSON ({e.msg})") from None
-    if manifest.get("format") != DETECTOR_FORMAT:
-        raise BackboneError(f"goal detector manifest {path} has format {manifest.get('format')!r} "
-                            f"(expected {DETECTOR_FORMAT!r})")
+    manifest = read_json_manifest(path, DETECTOR_FORMAT, "goal detector")
     backbones_sha = read_manifest(backbones_dir)["sha256"]
     if manifest.get("backbones_sha256") != backbones_sha:
         raise BackboneError(f"goal detector in {backbones_dir} was fitted to other backbone weights "
                             f"({str(manifest.get('backbones_sha256'))[:12]}..., these are {backbones_sha[:12]}...); "
                             "refit it with scripts/fit_goal_detector.py")
     weights = backbones_dir / manifest["weights"]
-    if not weights.is_file():
-        raise BackboneError(f"goal detector weights {weights} not found")
-    digest = sha256_file(weights)
-    if digest != manifest["sha256"]:
-        raise BackboneError(f"goal detector weights {weights} sha256 {digest[:12]}... does not match the "
-                            f"manifest's {manifest['sha256'][:12]}... (corrupt or replaced file)")
+    check_weights_file(weights, manifest["sha256"], "goal detector")
     return torch.load(weights, map_location="cpu", weights_only=True)

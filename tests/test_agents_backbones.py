@@ -33,12 +33,7 @@ SMALL = SmallBackboneConfig(image_size=32, rgb_channels=(8, 16, 32), rgb_dim=32,
                             depth_dim=16)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class SquaresDataset(Dataset):

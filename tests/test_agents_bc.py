@@ -24,14 +24,7 @@ from agents.registry import ARCHS, make_policy
 from agents.synthetic import random_batch, toy_batch
 from cnav_sapien.constants import NUM_ACTIONS, PAPER
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small models train faster on one thread than on two contended ones."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY = PolicyConfig(rgb_dim=16, depth_dim=8, rnn_hidden=64, d_model=64, num_heads=4, ff_dim=128,

@@ -7,8 +7,9 @@ import json
 import pytest
 import torch
 import torch.nn.functional as F
+from test_agents_backbones import SMALL  # the tests' small backbone shape
 
-from agents.backbones import BackboneError, FrozenBackbones, SmallBackboneConfig, save_backbones, small_backbones
+from agents.backbones import BackboneError, FrozenBackbones, save_backbones, small_backbones
 from agents.bc import load_policy, save_policy
 from agents.goal_cues import (
     CUE_DIM,
@@ -25,16 +26,7 @@ from agents.registry import ARCHS, load_goal_cues, make_policy
 from agents.synthetic import random_batch
 from cnav_sapien.constants import NUM_CATEGORIES
 
-SMALL = SmallBackboneConfig(image_size=32, rgb_channels=(8, 16, 32), rgb_dim=32, depth_channels=(8, 16),
-                            depth_dim=16)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def random_heads(rgb_dim: int, depth_dim: int, seed: int = 0) -> dict[str, torch.Tensor]:
