@@ -79,9 +79,7 @@ def teacher_forced_metrics(policy: NavPolicy, batches: Iterable[Mapping[str, tor
             mask, actions = batch["mask"].bool(), batch["action"].long()
             pred = logits.argmax(-1)
             hit = (pred == actions) & mask
-            prev = torch.cat([actions[:, :1], actions[:, :-1]], dim=1)
-            turn = (actions != prev) & mask
-            turn[:, 0] = False
+            turn = inflection_weights(actions, mask, gamma=1.0) > 1.0  # the BC loss's inflection steps
             lengths = mask.sum(1)
             valid = lengths > 0
             last = (lengths - 1).clamp(min=0)
@@ -93,7 +91,7 @@ def teacher_forced_metrics(policy: NavPolicy, batches: Iterable[Mapping[str, tor
             inflection_correct += int((hit & turn).sum())
             rows += int(valid.sum())
             final_stop += int(is_stop.gather(1, last.unsqueeze(1)).squeeze(1)[valid].sum())
-            premature += int((is_stop & before & mask).any(1)[valid].sum())
+            premature += int((is_stop & before).any(1)[valid].sum())  # before the last valid step
             loss_sum += float(bc_loss(logits, actions, mask)) * int(valid.sum())
     policy.train(was)
     return {"trajectories": rows, "steps": steps, "accuracy": correct / max(1, steps),

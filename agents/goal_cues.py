@@ -162,14 +162,14 @@ def fit_goal_detector(backbones: FrozenBackbones, frames: Mapping[str, torch.Ten
     optim = torch.optim.AdamW(heads, lr=lr, weight_decay=weight_decay)
     generator = torch.Generator().manual_seed(seed)
     n = len(rgb_feat)
-    steps = epochs * max(1, n // batch_size)
+    per_epoch = max(1, n // batch_size)  # full batches only (one batch of all frames when there are fewer)
+    steps = epochs * per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: max(0.0, 1.0 - s / steps))
     visible, distance, bands = frames["visible"].float(), frames["distance"].float(), frames["columns"].float()
     bar = tqdm(total=steps, desc="fit goal detector", disable=not progress)
     for _ in range(epochs):
         order = torch.randperm(n, generator=generator)
-        for i in range(0, n - batch_size + 1 if n >= batch_size else 1, batch_size):
-            idx = order[i:i + batch_size]
+        for idx in order.split(batch_size)[:per_epoch]:
             loss, logs = objective(rgb_feat[idx], depth_feat[idx], visible[idx], distance[idx], bands[idx])
             optim.zero_grad(set_to_none=True)
             loss.backward()
