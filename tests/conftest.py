@@ -16,7 +16,6 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
-
 @pytest.fixture(scope="module")
 def one_thread():
     """One torch thread for a module: small models train faster on one thread than on two contended ones.

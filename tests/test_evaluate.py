@@ -273,17 +273,28 @@ class TeacherForced:
         return forced, state
 
 
+@pytest.fixture(scope="module")
+def tiny_demo_root(tmp_path_factory):
+    """A data root holding tiny stage-1 demonstrations (procedural furniture), collected once for the module."""
+    from cnav_sapien.demos import collect_demos
+
+    root = tmp_path_factory.mktemp("replay_data")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CNAV_DATA", str(root))
+        collect_demos("hm3d", "tiny", (1,), workers=1, library="procedural", progress=False)
+    return root
+
+
 @pytest.mark.parametrize("arch", ["rnn", "bev"])
-def test_rollout_feeds_the_policy_what_training_fed_it(backbones, arch, tmp_path, monkeypatch):
+def test_rollout_feeds_the_policy_what_training_fed_it(backbones, arch, tiny_demo_root, tmp_path, monkeypatch):
     """Replaying a demonstration through the evaluation loop (its train house, its actions forced) gives the
     policy exactly the inputs of that trajectory's cached training batch (frames, features, pose, previous
     actions, bev map): the step-by-step logits equal the sequence forward pass on the feature cache."""
     from agents.feature_cache import FeatureCache, build_feature_cache
-    from cnav_sapien.demos import collect_demos, load_stage
+    from cnav_sapien.demos import load_stage
     from cnav_sapien.episodes import get_episodes
 
-    monkeypatch.setenv("CNAV_DATA", str(tmp_path))
-    collect_demos("hm3d", "tiny", (1,), workers=1, library="procedural", progress=False)
+    monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
     traj = next(iter(load_stage("hm3d", "tiny", 1, library="procedural").iter_trajectories()))
     index = int(traj["episode_index"][0])
     episode = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[index]
