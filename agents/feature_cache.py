@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +56,9 @@ def _trajectory_features(traj: TensorDict, backbones: FrozenBackbones, with_bev:
     n = rgb.shape[0]
     out = {"rgb_feat": rgb_feat.float(), "depth_feat": depth_feat.float()}
     for key in STEP_KEYS:
-        v = traj[key] if key in traj.keys() else torch.zeros(n, 1)
+        # the demo store names the step index `t` (one of its ID_KEYS)
+        source = "t" if key == "step" and "step" not in traj.keys() and "t" in traj.keys() else key
+        v = traj[source] if source in traj.keys() else torch.zeros(n, 1)
         if v.ndim > 1 and v.shape[-1] == 1 and key not in ("gps",):
             v = v[..., 0]
         out[key] = v.long() if key in ("prev_action", "objectgoal", "action", "step") else v.float()
@@ -75,25 +77,34 @@ def build_feature_cache(trajectories: Iterable[TensorDict], backbones: FrozenBac
                         with_bev: bool = True, source: dict | None = None, total: int | None = None) -> Path:
     """Encode every trajectory (TensorDict [L] with rgb, depth, gps, compass, tilt, prev_action,
     objectgoal, action, traj_id) and write the cache to `out_dir` atomically."""
-    out_dir = Path(out_dir)
-    tmp = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    pieces, index, start = [], [], 0
+    pieces = []
     backbones.eval()
     for traj in tqdm(trajectories, total=total, desc="encode frames"):
         td = _trajectory_features(traj, backbones, with_bev)
-        traj_id = int(np.asarray(traj["traj_id"]).reshape(-1)[0])
-        td["traj_id"] = torch.full((td.shape[0],), traj_id, dtype=torch.long)
-        index.append({"start": start, "length": td.shape[0], "traj_id": traj_id,
-                      "category": int(td["category"][0])})
-        start += td.shape[0]
+        td["traj_id"] = torch.full((td.shape[0],), int(np.asarray(traj["traj_id"]).reshape(-1)[0]), dtype=torch.long)
         pieces.append(td)
+    return write_feature_cache(pieces, out_dir, backbone=backbone_id(backbones), with_bev=with_bev, source=source)
+
+
+def write_feature_cache(pieces: Sequence[TensorDict], out_dir: Path, *, backbone: str, with_bev: bool,
+                        source: dict | None = None) -> Path:
+    """Write already encoded trajectories (each with the cache keys of the module docstring, `traj_id` and
+    `category` among them) as a cache folder, atomically: what `build_feature_cache` does after encoding,
+    and how on-policy (DAgger) states, whose features the rollout computed, become training data."""
+    out_dir = Path(out_dir)
+    tmp = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
     if not pieces:
         raise FeatureCacheError("no trajectories to encode")
-    frames = torch.cat(pieces, dim=0)
+    index, start = [], 0
+    for td in pieces:
+        index.append({"start": start, "length": td.shape[0], "traj_id": int(td["traj_id"][0]),
+                      "category": int(td["category"][0])})
+        start += td.shape[0]
+    frames = torch.cat(list(pieces), dim=0)
     tmp.mkdir(parents=True)
     frames.memmap_(tmp / "frames")
-    meta = {"format": CACHE_FORMAT, "backbone": backbone_id(backbones), "with_bev": with_bev,
+    meta = {"format": CACHE_FORMAT, "backbone": backbone, "with_bev": with_bev,
             "frames": start, "trajectories": index, "source": source or {}}
     (tmp / "index.json").write_text(json.dumps(meta))
     if _same_cache(out_dir, meta):  # another process built the same cache meanwhile and may be reading it

@@ -47,7 +47,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -56,6 +56,9 @@ from tensordict import TensorDict
 from cnav_sapien.constants import NAV, NUM_ACTIONS, STOP
 from cnav_sapien.episodes import Episode, get_episodes, save_episodes
 from cnav_sapien.splits import NUM_STAGES, check_category, check_split, split_categories, stage_categories
+
+if TYPE_CHECKING:
+    from .dagger import OnPolicyLabels
 
 ENV_ID = "CNavObjectNav-v1"
 VIDEO_FPS = 10
@@ -367,7 +370,8 @@ class EpisodeRunner:
     def __init__(self, policy: RolloutPolicy, backbones, *, episodes_path: str, image_size: int, preset: str,
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
-                 decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0):
+                 decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
+                 labels: OnPolicyLabels | None = None, expert: str = "shortest"):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -379,15 +383,17 @@ class EpisodeRunner:
         self.temperature = float(temperature)
         self.stop_threshold = float(stop_threshold)
         self.needs_features = getattr(policy, "needs_features", True)
-        self.needs_expert = getattr(policy, "needs_expert", False)
+        self.labels = labels
+        self.needs_expert = getattr(policy, "needs_expert", False) or labels is not None
         self.bev = getattr(policy, "arch", None) == "bev"
+        self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
         params = list(policy.parameters()) if hasattr(policy, "parameters") else []
         self.device = params[0].device if params else torch.device("cpu")
         self.envs = [gym.make(ENV_ID, split=split, preset=preset, house_range=house_range, episodes_path=episodes_path,
                               image_size=image_size, library=library, expert_observation=self.needs_expert,
-                              max_episode_steps=max_steps) for _ in range(batch_envs)]
+                              expert=expert, max_episode_steps=max_steps) for _ in range(batch_envs)]
 
     def close(self) -> None:
         for env in self.envs:
@@ -441,11 +447,27 @@ class EpisodeRunner:
         return ([int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)],
                 stop_probs.tolist())
 
+    def _record_step(self, steps: list[dict], last: TensorDict, k: int, obs: dict, t: int, policy_action: int,
+                     seed: int) -> int:
+        """Keep row k of this step's policy inputs with the expert's action as the label (`action`, the
+        feature cache's BC target) and return the action to execute (`OnPolicyLabels.executed`)."""
+        label = int(last["expert_action"][k])
+        row = {key: last[key][k].cpu() for key in ("rgb_feat", "depth_feat", "gps", "compass", "prev_action",
+                                                    "objectgoal")}
+        row.update(tilt=obs["tilt"].reshape(1).float(), action=torch.tensor(label), step=torch.tensor(t),
+                   policy_action=torch.tensor(int(policy_action)))
+        if self.bev:
+            row["bev_map"] = last["bev_map"][k].cpu().to(torch.float16)
+        steps.append(row)
+        return self.labels.executed(seed, t, int(policy_action), label)
+
     def run_group(self, indices: Sequence[int], episodes: Sequence[Episode], seeds: Sequence[int]
                   ) -> list[EpisodeRecord]:
-        """Play episodes `indices` (positions in the env's episode file) together; one record each."""
+        """Play episodes `indices` (positions in the env's episode file) together; one record each (and,
+        with `labels`, one trajectory each in `self.trajectories`)."""
         from agents.bev_map import BevMapper
 
+        self.trajectories = []
         n = len(indices)
         envs = self.envs[:n]
         obs = [env.reset(options={"episode_index": int(i)})[0] for env, i in zip(envs, indices, strict=True)]
@@ -459,6 +481,7 @@ class EpisodeRunner:
         infos: list[dict | None] = [None] * n
         poses = [[env.unwrapped.agent_pose[:2]] for env in envs]
         frames = [[_video_frame(o["rgb"][0].numpy(), o["depth"][0].numpy())] for o in obs] if self.video_dir else None
+        recorded: list[list[dict]] | None = [[] for _ in range(n)] if self.labels is not None else None
         last = None
         while any(active):
             rows = [k for k in range(n) if active[k]]
@@ -469,6 +492,9 @@ class EpisodeRunner:
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
             actions, p_stop = self._choose(logits, generators)
+            if recorded is not None:
+                for k in rows:
+                    actions[k] = self._record_step(recorded[k], last, k, obs[k], steps[k], actions[k], seeds[k])
             for k in rows:
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
                 steps[k] += 1
@@ -490,6 +516,8 @@ class EpisodeRunner:
                 geodesic_distance=float(episode.geodesic_distance), path_length=float(info["path_length"][0]),
                 called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k])
             records.append(record)
+            if recorded is not None:
+                self.trajectories.append(_stack_steps(recorded[k]))
             if frames is not None:
                 write_video(self.video_dir / f"{episode.episode_id}.mp4", frames[k])
             if self.topdown_dir is not None:
@@ -552,12 +580,19 @@ def build_backbones(spec: Mapping[str, Any] | None):
     return spec["backbones"]
 
 
+def _stack_steps(steps: list[dict]) -> TensorDict:
+    """One recorded trajectory: the per-step rows stacked along a new leading dimension."""
+    return TensorDict({key: torch.stack([s[key] for s in steps]) for key in steps[0]}, batch_size=[len(steps)])
+
+
 def _run_groups(runner: EpisodeRunner, groups: Sequence[Sequence[int]], episodes: Sequence[Episode],
                 seeds: Sequence[int], emit) -> None:
+    """Play the groups; `emit(i, record, trajectory)` per episode (trajectory None unless recording)."""
     for group in groups:
         records = runner.run_group(group, [episodes[i] for i in group], [seeds[i] for i in group])
-        for i, record in zip(group, records, strict=True):
-            emit(i, record)
+        trajectories = runner.trajectories or [None] * len(records)
+        for i, record, trajectory in zip(group, records, trajectories, strict=True):
+            emit(i, record, trajectory)
 
 
 def _worker(rank: int, task: dict[str, Any], results) -> None:
@@ -568,8 +603,10 @@ def _worker(rank: int, task: dict[str, Any], results) -> None:
         policy = build_policy(task["policy"])
         backbones = build_backbones(task["backbones"])
         runner = EpisodeRunner(policy, backbones, **task["runner"])
+        # trajectories travel as numpy arrays (pickled through the pipe, no shared-memory file handles)
         _run_groups(runner, task["groups"], task["episodes"], task["seeds"],
-                    lambda i, record: results.put(("episode", rank, i, record.to_json())))
+                    lambda i, record, traj: results.put(("episode", rank, i, (record.to_json(), None if traj is None
+                                                         else {k: v.numpy() for k, v in traj.items()}))))
         results.put(("done", rank, None, None))
     except BaseException as e:  # noqa: BLE001 - reported to the parent, which raises
         results.put(("error", rank, None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
@@ -583,7 +620,8 @@ def partition(n_groups: int, workers: int) -> list[range]:
     return [range(w * n_groups // workers, (w + 1) * n_groups // workers) for w in range(workers)]
 
 
-def _run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar) -> dict[int, EpisodeRecord]:
+def _run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
+                 ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict]]:
     import torch.multiprocessing as mp
 
     ctx = mp.get_context("spawn")
@@ -596,6 +634,7 @@ def _run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], ba
         p.start()
         procs.append(p)
     records: dict[int, EpisodeRecord] = {}
+    trajectories: dict[int, TensorDict] = {}
     done: set[int] = set()
     try:
         while len(done) < len(procs):
@@ -608,7 +647,11 @@ def _run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], ba
                                        ) from None
                 continue
             if kind == "episode":
-                records[index] = EpisodeRecord(**payload)
+                record, traj = payload
+                records[index] = EpisodeRecord(**record)
+                if traj is not None:
+                    trajectories[index] = TensorDict({k: torch.from_numpy(v) for k, v in traj.items()},
+                                                     batch_size=[record["steps"]])
                 bar.update(1)
             elif kind == "done":
                 done.add(rank)
@@ -619,7 +662,7 @@ def _run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], ba
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
-    return records
+    return records, trajectories
 
 
 # ---------------------------------------------------------------------------------------------- entry point
@@ -656,8 +699,6 @@ def evaluate_policy(
         stop_threshold: in [0, 1): `stop` is only taken where its probability (softmax at temperature 1) is at
             least this; elsewhere the best (or a sampled) other action. 0 (the default) never overrides.
     """
-    from tqdm import tqdm
-
     from cnav_sapien.presets import get_preset
 
     if workers < 1 or batch_envs < 1 or max_steps < 1:
@@ -672,6 +713,36 @@ def evaluate_policy(
     check_decoding(decoding, temperature, stop_threshold)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
+    records, _, seconds = rollout_episodes(
+        policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
+        video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
+        batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
+        stop_threshold=stop_threshold)
+    per_category, sr, spl, soft_spl = aggregate(records, categories)
+    return EvalResult(
+        policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
+        max_steps=max_steps, seed=seed, image_size=image_size, workers=workers, batch_envs=batch_envs,
+        episodes=records, per_category=per_category, sr=sr, spl=spl, soft_spl=soft_spl, seconds=seconds,
+        steps=sum(r.steps for r in records),
+        videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
+        topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
+        house_range=house_range, decoding=decoding, temperature=float(temperature),
+        stop_threshold=float(stop_threshold))
+
+
+def rollout_episodes(
+    policy: RolloutPolicy, backbones, episodes: Sequence[Episode], *, split: str, preset: str, workers: int = 1,
+    max_steps: int = NAV.max_episode_steps, seed: int = 0, video_dir: str | Path | None = None,
+    topdown_dir: str | Path | None = None, library: str | None = None, progress: bool = True,
+    image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
+    temperature: float = 1.0, stop_threshold: float = 0.0, labels: OnPolicyLabels | None = None,
+    expert: str = "shortest", desc: str | None = None,
+) -> tuple[list[EpisodeRecord], list[TensorDict], float]:
+    """Play `episodes` (of `house_range` houses) with `policy`: (records in episode order, the recorded
+    trajectories in the same order when `labels` is given (else []), wall seconds). `evaluate_policy` and
+    the on-policy collection of `continual.dagger` both go through here, so they roll out identically."""
+    from tqdm import tqdm
+
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]
     groups = [list(range(i, min(i + batch_envs, len(episodes)))) for i in range(0, len(episodes), batch_envs)]
     tmp = Path(tempfile.mkdtemp(prefix="cnav-eval-"))
@@ -681,35 +752,27 @@ def evaluate_policy(
                          library=library, batch_envs=min(batch_envs, len(episodes)), max_steps=max_steps,
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
-                         decoding=decoding, temperature=temperature, stop_threshold=stop_threshold)
+                         decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
+                         labels=labels, expert=expert)
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    bar = tqdm(total=len(episodes), desc=f"eval {policy_name(policy)}", disable=not progress)
+    bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()
     was_training = getattr(policy, "training", False)
     try:
         if workers == 1:
-            records = _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar)
+            records, trajectories = _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar)
         else:
             task = {"policy": policy_spec(policy), "backbones": backbones_spec(backbones), "runner": runner_kwargs,
                     "episodes": episodes, "seeds": seeds}
-            records = _run_workers(workers, groups, task, bar)
+            records, trajectories = _run_workers(workers, groups, task, bar)
     finally:
         bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
         if was_training:
             policy.train()
     seconds = time.perf_counter() - start
-    ordered = [records[i] for i in range(len(episodes))]
-    per_category, sr, spl, soft_spl = aggregate(ordered, categories)
-    return EvalResult(
-        policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
-        max_steps=max_steps, seed=seed, image_size=image_size, workers=workers, batch_envs=batch_envs,
-        episodes=ordered, per_category=per_category, sr=sr, spl=spl, soft_spl=soft_spl, seconds=seconds,
-        steps=sum(r.steps for r in ordered),
-        videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
-        topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
-        house_range=house_range, decoding=decoding, temperature=float(temperature),
-        stop_threshold=float(stop_threshold))
+    ordered = [trajectories[i] for i in range(len(episodes))] if labels is not None else []
+    return [records[i] for i in range(len(episodes))], ordered, seconds
 
 
 def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0) -> None:
@@ -723,16 +786,20 @@ def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.
         raise EvaluationError(f"stop threshold must be in [0, 1), got {stop_threshold}")
 
 
-def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar) -> dict[int, EpisodeRecord]:
+def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar
+                   ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the kernels the workers use, so that workers=1 and workers=N agree
     if hasattr(policy, "eval"):
         policy.eval()
     records: dict[int, EpisodeRecord] = {}
+    trajectories: dict[int, TensorDict] = {}
     runner = EpisodeRunner(policy, backbones, **runner_kwargs)
 
-    def emit(i: int, record: EpisodeRecord) -> None:
+    def emit(i: int, record: EpisodeRecord, trajectory: TensorDict | None) -> None:
         records[i] = record
+        if trajectory is not None:
+            trajectories[i] = trajectory
         bar.update(1)
 
     try:
@@ -740,7 +807,7 @@ def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, ba
     finally:
         runner.close()
         torch.set_num_threads(threads)
-    return records
+    return records, trajectories
 
 
 def _check_compatible(policy: RolloutPolicy, backbones, max_steps: int) -> None:

@@ -20,12 +20,18 @@ DROP_KEYS = ("step",)
 
 
 class FeatureStageData:
-    """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch)."""
+    """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch).
+
+    `extra`: more caches whose trajectories train alongside the stage's own (the labelled on-policy states of
+    `continual.dagger`); `cache` stays the stage's demonstrations (what replay-size accounting reads).
+    """
 
     def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
-                 seed: int = 0, max_len: int | None = None, random_start: float = 0.0, length_buckets: int = 0):
-        if with_bev and not cache.meta.get("with_bev"):
-            raise ValueError(f"feature cache {cache.directory} was built without BEV maps")
+                 seed: int = 0, max_len: int | None = None, random_start: float = 0.0, length_buckets: int = 0,
+                 extra: Sequence[FeatureCache] = ()):
+        for c in (cache, *extra):
+            if with_bev and not c.meta.get("with_bev"):
+                raise ValueError(f"feature cache {c.directory} was built without BEV maps")
         self.cache = cache
         self.with_bev = with_bev
         self.previous = list(previous)
@@ -33,10 +39,10 @@ class FeatureStageData:
         self.random_start = random_start  # see TrajectoryBatches: only this stage's own batches are cropped
         self.length_buckets = length_buckets  # see TrajectoryBatches
         self.generator = torch.Generator().manual_seed(seed)
-        self._trajectories = [self._load(i) for i in range(len(cache))]
+        self._trajectories = [self._load(c, i) for c in (cache, *extra) for i in range(len(c))]
 
-    def _load(self, i: int) -> TensorDict:
-        td = self.cache.trajectory(i)
+    def _load(self, cache: FeatureCache, i: int) -> TensorDict:
+        td = cache.trajectory(i)
         out = {}
         for key in td.keys():
             if key in DROP_KEYS or (key == "bev_map" and not self.with_bev):

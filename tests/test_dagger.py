@@ -1,0 +1,184 @@
+"""DAgger (`continual.dagger`): on-policy states labelled by the expert, in the format of the demonstrations.
+
+The strongest check: a collection that always executes the expert's action (beta = 1) walks the expert's own
+path, so its recorded labels and policy inputs equal the noise-free demonstration of the same episode and
+its feature cache (the data DAgger adds is the data BC already trains on, only from other states).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from agents.backbones import SmallBackboneConfig, small_backbones
+from agents.policy import PolicyConfig
+from agents.registry import make_policy
+from cnav_sapien.constants import MOVE_FORWARD, STOP, TURN_LEFT
+from cnav_sapien.episodes import get_episodes
+from continual.dagger import (
+    DaggerError,
+    OnPolicyLabels,
+    collect_on_policy,
+    on_policy_pieces,
+    on_policy_stats,
+    spread_episodes,
+)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+TINY_BACKBONES = SmallBackboneConfig(image_size=128, rgb_channels=(8, 8, 8), rgb_dim=16,
+                                     depth_channels=(8, 8, 8), depth_dim=8)
+TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
+                           rnn_hidden=32, bev_dim=16)
+
+
+@pytest.fixture(scope="module")
+def backbones():
+    torch.manual_seed(0)
+    return small_backbones(TINY_BACKBONES).eval().requires_grad_(False)
+
+
+@pytest.fixture(scope="module")
+def tiny_demo_root(tmp_path_factory):
+    """A data root holding noise-free tiny stage-1 demonstrations (procedural furniture)."""
+    from cnav_sapien.demos import collect_demos
+
+    root = tmp_path_factory.mktemp("dagger_data")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CNAV_DATA", str(root))
+        collect_demos("hm3d", "tiny", (1,), workers=1, library="procedural", progress=False, noise=0.0)
+    return root
+
+
+class AlwaysStop(torch.nn.Module):
+    """A policy that says `stop` at every step (the worst false stopper), with the interface of NavPolicy."""
+
+    arch = "bev"  # so that the rollout builds (and records) the BEV map input too
+    needs_features = True
+
+    def initial_state(self, batch_size: int) -> None:
+        return None
+
+    def act(self, step_obs, state):
+        logits = torch.full((step_obs.shape[0], 6), -10.0)
+        logits[:, STOP] = 10.0
+        return logits, None
+
+
+def test_executed_action_mixture_and_false_stop_override():
+    always_expert, never = OnPolicyLabels(beta=1.0), OnPolicyLabels(beta=0.0)
+    assert always_expert.executed(7, 3, TURN_LEFT, MOVE_FORWARD) == MOVE_FORWARD
+    assert never.executed(7, 3, TURN_LEFT, MOVE_FORWARD) == TURN_LEFT
+    assert never.executed(7, 3, STOP, MOVE_FORWARD) == MOVE_FORWARD  # a false stop goes on with the expert
+    assert never.executed(7, 3, STOP, STOP) == STOP  # agreeing stops end the episode
+    assert OnPolicyLabels(continue_on_false_stop=False).executed(7, 3, STOP, MOVE_FORWARD) == STOP
+    half = OnPolicyLabels(beta=0.5)
+    draws = [half.executed(11, t, TURN_LEFT, MOVE_FORWARD) == MOVE_FORWARD for t in range(2000)]
+    assert 0.45 < sum(draws) / len(draws) < 0.55
+    assert draws == [half.executed(11, t, TURN_LEFT, MOVE_FORWARD) == MOVE_FORWARD for t in range(2000)]  # seeded
+    with pytest.raises(DaggerError, match="beta"):
+        OnPolicyLabels(beta=1.5)
+
+
+def test_spread_episodes_keeps_every_category_and_spans_the_list():
+    episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")
+    picked = spread_episodes(episodes, 2)
+    by_category = {}
+    for e in picked:
+        by_category.setdefault(e.goal_category, []).append(episodes.index(e))
+    assert set(by_category) == {e.goal_category for e in episodes}
+    assert all(len(v) == 2 for v in by_category.values())
+    assert picked == sorted(picked, key=episodes.index)  # file order (grouped by house) kept
+    first_of = {c: min(i for i, e in enumerate(episodes) if e.goal_category == c) for c in by_category}
+    assert all(v[0] == first_of[c] and v[1] > v[0] + 1 for c, v in by_category.items())  # spread, not the first two
+    assert spread_episodes(episodes, None) == episodes
+    with pytest.raises(DaggerError):
+        spread_episodes(episodes, 0)
+
+
+@pytest.mark.parametrize("policy_kind", ["expert_mixture", "always_stop"])
+def test_expert_led_collection_reproduces_the_demonstration(backbones, tiny_demo_root, tmp_path, monkeypatch,
+                                                             policy_kind):
+    """beta = 1 (every action the expert's), or a policy that always stops with the false-stop override:
+    either way the expert leads, so the labelled trajectory is the demonstration, input for input."""
+    from agents.feature_cache import FeatureCache, build_feature_cache, write_feature_cache
+    from cnav_sapien.demos import load_stage
+
+    monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
+    demos = list(load_stage("hm3d", "tiny", 1, library="procedural", noise=0.0).iter_trajectories())[:2]
+    episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")
+    played = [episodes[int(t["episode_index"][0])] for t in demos]
+    if policy_kind == "expert_mixture":
+        policy, labels = make_policy("bev", TINY_POLICY), OnPolicyLabels(beta=1.0)
+    else:
+        policy, labels = AlwaysStop(), OnPolicyLabels(beta=0.0)
+    records, trajectories, _ = collect_on_policy(policy, backbones, played, split="hm3d", preset="tiny",
+                                                 labels=labels, expert="shortest", max_steps=100,
+                                                 library="procedural", progress=False)
+    assert all(r.success for r in records)
+    build_feature_cache(demos, backbones, tmp_path / "demo_cache", with_bev=True)
+    demo_cache = FeatureCache(tmp_path / "demo_cache")
+    write_feature_cache(on_policy_pieces(trajectories, played, 1), tmp_path / "on_policy",
+                        backbone="test", with_bev=True)
+    on_policy = FeatureCache(tmp_path / "on_policy")
+    for i, demo in enumerate(demos):
+        got, want = on_policy.trajectory(i), demo_cache.trajectory(i)
+        assert torch.equal(got["action"], demo["expert_action"].reshape(-1))
+        assert set(got.keys()) == set(want.keys())
+        for key in want.keys():
+            if key == "traj_id":
+                continue
+            torch.testing.assert_close(got[key].as_subclass(torch.Tensor), want[key].as_subclass(torch.Tensor),
+                                       rtol=0, atol=1e-4, msg=key)
+        assert int(got["traj_id"][0]) >= 100_000_000  # apart from the demonstrations' ids
+    stats = on_policy_stats(records, trajectories)
+    assert stats["success"] == 2 and stats["steps"] == sum(t.shape[0] for t in demos)
+    if policy_kind == "always_stop":  # every step but the last was a false stop the expert overrode
+        assert stats["false_stops_overridden"] == stats["steps"] - 2 and stats["episodes_with_false_stop"] == 2
+
+
+def test_without_the_override_a_false_stop_ends_the_episode(backbones, tiny_demo_root, monkeypatch):
+    monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
+    episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[:2]
+    records, trajectories, _ = collect_on_policy(
+        AlwaysStop(), backbones, episodes, split="hm3d", preset="tiny",
+        labels=OnPolicyLabels(continue_on_false_stop=False), expert="shortest", max_steps=100,
+        library="procedural", progress=False)
+    assert [r.steps for r in records] == [1, 1] and not any(r.success for r in records)
+    assert [t.shape[0] for t in trajectories] == [1, 1]
+    assert all(int(t["action"][0]) != STOP and int(t["policy_action"][0]) == STOP for t in trajectories)
+
+
+def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones, tiny_demo_root, tmp_path,
+                                                                      monkeypatch):
+    from agents.backbones import save_backbones
+    from agents.bc import load_policy, save_policy
+    from continual.dagger import DaggerConfig, format_dagger_table, run_dagger
+
+    monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
+    save_backbones(tmp_path / "backbones", backbones)
+    torch.manual_seed(0)
+    start = make_policy("rnn", TINY_POLICY)
+    save_policy(tmp_path / "start.pt", start)
+    cfg = DaggerConfig(checkpoint=str(tmp_path / "start.pt"), preset="tiny", library="procedural",
+                       backbones=str(tmp_path / "backbones"), demo_noise=0.0, episodes_per_category=1,
+                       max_steps=15, epochs=1, batch_size=4, eval_episodes_per_category=1,
+                       out=str(tmp_path / "run"))
+    summary = run_dagger(cfg, progress=False)
+    (row,) = summary["rounds"]
+    demo_trajectories = 24  # 8 per category, three categories
+    assert row["train_trajectories"] == demo_trajectories + 3
+    assert row["collection"]["episodes"] == 3 and 3 <= row["collection"]["steps"] <= 45
+    assert row["evaluation"]["house_range"] == "val" and len(row["evaluation"]["episodes"]) == 3
+    trained = load_policy(tmp_path / "run" / "round_1" / "policy.pt")
+    assert any(not torch.equal(a, b) for a, b in zip(trained.state_dict().values(), start.state_dict().values(),
+                                                        strict=True))
+    assert "round" in format_dagger_table(summary)
+    # a finished round is not redone: resuming returns the stored round without rolling anything out
+    monkeypatch.setattr("continual.dagger.collect_on_policy", lambda *a, **k: pytest.fail("collected again"))
+    again = run_dagger(cfg, progress=False)
+    assert json.dumps(again["rounds"]) == json.dumps(summary["rounds"])
+    with pytest.raises(DaggerError, match="beta"):
+        run_dagger(DaggerConfig(**{**cfg.__dict__, "beta": 0.5}), progress=False)
