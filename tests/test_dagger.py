@@ -151,6 +151,25 @@ def test_without_the_override_a_false_stop_ends_the_episode(backbones, tiny_demo
     assert all(int(t["action"][0]) != STOP and int(t["policy_action"][0]) == STOP for t in trajectories)
 
 
+def test_worker_processes_return_the_same_trajectories(backbones):
+    """Trajectories come back from spawned workers (as numpy arrays) equal to those of one process."""
+    torch.manual_seed(1)
+    policy = make_policy("bev", TINY_POLICY).eval()
+    with torch.no_grad():
+        policy.decoder.head.bias[STOP] = -30.0  # walks (never stops by itself) for max_steps
+    episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[:5]
+    runs = [collect_on_policy(policy, backbones, episodes, split="hm3d", preset="tiny", labels=OnPolicyLabels(),
+                              expert="shortest", max_steps=6, workers=w, library="procedural", progress=False)
+            for w in (1, 2)]
+    (records_1, trajectories_1, _), (records_2, trajectories_2, _) = runs
+    assert [r.to_json() for r in records_1] == [r.to_json() for r in records_2]
+    assert [t.shape[0] for t in trajectories_1] == [r.steps for r in records_1]
+    for a, b in zip(trajectories_1, trajectories_2, strict=True):
+        assert set(a.keys()) == set(b.keys())
+        for key in a.keys():
+            assert torch.equal(a[key], b[key]), key
+
+
 def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones, tiny_demo_root, tmp_path,
                                                                       monkeypatch):
     from agents.backbones import save_backbones
