@@ -92,12 +92,9 @@ def spread_episodes(episodes: Sequence[Episode], per_category: int | None) -> li
     return [e for i, e in enumerate(episodes) if i in keep]
 
 
-def on_policy_pieces(trajectories: Sequence[TensorDict], episodes: Sequence[Episode], round_index: int
-                     ) -> list[TensorDict]:
+def on_policy_pieces(trajectories: Sequence[TensorDict], round_index: int) -> list[TensorDict]:
     """The recorded trajectories as feature-cache pieces: `traj_id` and `category` added, statistics keys
     dropped (the keys and dtypes of a demonstration cache, so both train in one batch)."""
-    if len(trajectories) != len(episodes):
-        raise DaggerError(f"{len(trajectories)} trajectories for {len(episodes)} episodes")
     pieces = []
     for i, traj in enumerate(trajectories):
         n = traj.shape[0]
@@ -225,7 +222,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     from cnav_sapien.presets import get_preset
     from cnav_sapien.splits import stage_categories
 
-    from .evaluate import evaluate_policy
+    from .evaluate import _check_compatible, evaluate_policy
     from .runner import RunConfig, _learning_rate, load_backbones_for, resolve_demo_noise, stage_features
     from .stage_data import FeatureStageData
 
@@ -237,17 +234,15 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     run_cfg = RunConfig(arch=policy.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
                         collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
                         demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
-                        length_buckets=cfg.length_buckets)
+                        length_buckets=cfg.length_buckets, lr=cfg.lr)
     backbones = load_backbones_for(run_cfg)
-    if (policy.config.rgb_dim, policy.config.depth_dim) != (backbones.rgb_dim, backbones.depth_dim):
-        raise DaggerError(f"{cfg.checkpoint} takes features of size {policy.config.rgb_dim}/"
-                          f"{policy.config.depth_dim}, the backbones give {backbones.rgb_dim}/{backbones.depth_dim}")
+    max_steps = cfg.max_steps or preset.eval_max_steps
+    _check_compatible(policy, backbones, max(max_steps, preset.eval_max_steps))  # before any data work
     demos = stage_features(run_cfg, cfg.stage, backbones)
     with_bev = policy.arch == "bev"
     labels = OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     episodes = spread_episodes(get_episodes(cfg.split, cfg.stage, "train", cfg.preset, library=cfg.library),
                                cfg.episodes_per_category)
-    max_steps = cfg.max_steps or preset.eval_max_steps
     batch_size = cfg.batch_size or preset.batch_size
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
                        workers=cfg.eval_workers, max_steps=preset.eval_max_steps, seed=cfg.seed, library=cfg.library,
@@ -262,7 +257,6 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
             rounds.append(json.loads((round_dir / "result.json").read_text()))
             continue
         cache_dir = round_dir / "on_policy"
-        stats = None
         if (cache_dir / "index.json").exists():  # collected before an interruption during training
             stats = json.loads((round_dir / "collection.json").read_text())
         else:
@@ -271,7 +265,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                 expert=cfg.demo_expert, max_steps=max_steps, workers=cfg.collect_workers, seed=cfg.seed + r,
                 library=cfg.library, progress=progress, desc=f"dagger round {r}: collect")
             stats = {**on_policy_stats(records, trajectories), "seconds": round(seconds, 1)}
-            write_feature_cache(on_policy_pieces(trajectories, episodes, r), cache_dir,
+            write_feature_cache(on_policy_pieces(trajectories, r), cache_dir,
                                 backbone=backbone_id(backbones), with_bev=with_bev,
                                 source={"dagger_round": r, "checkpoint": str(cfg.checkpoint)})
             atomic_write_bytes(round_dir / "collection.json", json.dumps(stats, indent=1).encode())

@@ -120,7 +120,7 @@ def test_expert_led_collection_reproduces_the_demonstration(backbones, tiny_demo
     assert all(r.success for r in records)
     build_feature_cache(demos, backbones, tmp_path / "demo_cache", with_bev=True)
     demo_cache = FeatureCache(tmp_path / "demo_cache")
-    write_feature_cache(on_policy_pieces(trajectories, played, 1), tmp_path / "on_policy",
+    write_feature_cache(on_policy_pieces(trajectories, 1), tmp_path / "on_policy",
                         backbone="test", with_bev=True)
     on_policy = FeatureCache(tmp_path / "on_policy")
     for i, demo in enumerate(demos):
