@@ -129,9 +129,7 @@ def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: 
 
     from .evaluate import _check_compatible, rollout_episodes
 
-    _check_compatible(policy, backbones, max_steps)
-    if hasattr(policy, "eval"):
-        policy.eval()
+    _check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
     return rollout_episodes(policy, backbones, episodes, split=split, preset=preset, workers=workers,
                             max_steps=max_steps, seed=seed, library=library, progress=progress,
                             image_size=int(image_size or get_preset(preset).image_size), batch_envs=batch_envs,
