@@ -356,6 +356,7 @@ def pretrain_backbones(
     batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 1e-4, seed: int = 0,
     data_seeds: Sequence[int] = (), out_dir: str | Path | None = None, device: str | torch.device = "cpu",
     progress: bool = True, augment: bool = False, val_dataset: Dataset | None = None,
+    extra_summary: dict | None = None,
 ) -> tuple[FrozenBackbones, dict]:
     """Pretrain the small backbones on `frames_dataset` and (with `out_dir`) save weights + manifest there.
 
@@ -363,7 +364,8 @@ def pretrain_backbones(
     distance [NUM_CATEGORIES] (NaN where not visible), columns multi-hot [NUM_CATEGORIES, bands])` or a dict
     with the keys of `FRAME_KEYS`. Returns the backbones and the training summary (the manifest's ``pretrain``
     entry). Cosine learning-rate decay, AdamW; `augment`: `augment_frames` on every batch; `val_dataset`
-    (frames of houses not trained on): `evaluate_pretraining` on it after training, in the summary.
+    (frames of houses not trained on): `evaluate_pretraining` on it after training, in the summary;
+    `extra_summary`: facts about the data (e.g. its `recolor` probability) recorded in the summary too.
     """
     torch.manual_seed(seed)
     backbones = small_backbones(config).to(device)
@@ -395,7 +397,7 @@ def pretrain_backbones(
     bar.close()
     backbones.eval().requires_grad_(False)
     summary = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "frames": len(frames_dataset),
-               "steps": total, "final": logs, "columns": bands, "augment": augment}
+               "steps": total, "final": logs, "columns": bands, "augment": augment, **(extra_summary or {})}
     if val_dataset is not None and len(val_dataset):
         summary["validation"] = evaluate_pretraining(backbones.cpu(), objective.cpu(), val_dataset)
         backbones.to(device)

@@ -57,11 +57,14 @@ def _cache_matches_houses(house_seed: torch.Tensor, preset: str, houses: int | N
 
 
 def load_or_render_frames(preset: str, frames: int, *, seed: int = 0, frames_cache: Path | None = None,
-                          houses: int | None = None) -> dict[str, torch.Tensor]:
+                          houses: int | None = None, recolor: float = 0.0) -> dict[str, torch.Tensor]:
     """`frames` labelled frames of the preset's pretraining houses: from `frames_cache` when it holds at least
-    that many frames of the same label set and houses, else rendered (and written to the cache)."""
+    that many frames of the same label set, houses and `recolor` probability, else rendered (and written to
+    the cache). Caches written before `recolor` existed count as `recolor` 0."""
     from cnav_sapien.pretrain_frames import render_pretrain_frames
 
+    if not 0.0 <= float(recolor) <= 1.0:
+        raise ValueError(f"recolor {recolor} outside 0 .. 1")
     data = None
     if frames_cache is not None and Path(frames_cache).exists():
         data = torch.load(frames_cache, weights_only=True)
@@ -71,10 +74,13 @@ def load_or_render_frames(preset: str, frames: int, *, seed: int = 0, frames_cac
         elif not _cache_matches_houses(data["house_seed"][:frames], preset, houses):
             print(f"{frames_cache}: frames of other pretraining houses; re-rendering")
             data = None
+        elif not torch.all(data.get("recolor", torch.zeros(len(data["rgb"])))[:frames] == float(recolor)):
+            print(f"{frames_cache}: frames rendered with another --recolor; re-rendering")
+            data = None
         else:
             data = {k: v[:frames] for k, v in data.items()}
     if data is None:
-        data = render_pretrain_frames(preset, frames, seed=seed, houses=houses)
+        data = render_pretrain_frames(preset, frames, seed=seed, houses=houses, recolor=recolor)
         if frames_cache is not None:
             Path(frames_cache).parent.mkdir(parents=True, exist_ok=True)
             torch.save(data, frames_cache)
@@ -83,19 +89,23 @@ def load_or_render_frames(preset: str, frames: int, *, seed: int = 0, frames_cac
 
 def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
                             out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
-                            augment: bool = False, val_houses: int = 0, houses: int | None = None) -> dict:
+                            augment: bool = False, val_houses: int = 0, houses: int | None = None,
+                            recolor: float = 0.0) -> dict:
     """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last
     `val_houses` houses, validate on those, save to `out_dir`; returns the summary. `houses`: render from
     that many pretraining houses instead of the preset's `pretrain_houses` (a cache from other houses is
-    re-rendered)."""
+    re-rendered). `recolor`: the probability that an object of those houses gets random part colours
+    (recorded in the manifest's ``pretrain`` entry)."""
     t0 = time.perf_counter()
-    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache, houses=houses)
+    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache, houses=houses,
+                                 recolor=recolor)
     render_s = time.perf_counter() - t0
     train, val = split_by_house(data, val_houses)
     seeds = sorted({int(s) for s in train["house_seed"]})
     _, summary = pretrain_backbones(FrameDataset(train), config=SmallBackboneConfig(), epochs=epochs, seed=seed,
                                     data_seeds=seeds, out_dir=out_dir, augment=augment,
-                                    val_dataset=FrameDataset(val) if val_houses else None)
+                                    val_dataset=FrameDataset(val) if val_houses else None,
+                                    extra_summary={"recolor": float(recolor)})
     train_s = time.perf_counter() - t0 - render_s
     summary.update({"render_seconds": round(render_s, 1), "train_seconds": round(train_s, 1),
                     "visible_rate": data["visible"].float().mean(0).tolist(), "preset": preset,
@@ -105,21 +115,23 @@ def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: 
 
 def build_goal_detector(backbones_dir: Path = DEFAULT_BACKBONES_DIR, *, preset: str = "small", frames: int = 14000,
                         seed: int = 0, frames_cache: Path | None = None, val_houses: int = 0, epochs: int = 40,
-                        save: bool = True) -> dict:
+                        save: bool = True, recolor: float = 0.0) -> dict:
     """Fit the goal detector (`agents.goal_cues`) on the frozen features of the backbones in `backbones_dir`
     over labelled pretraining frames (all but the last `val_houses` houses; held-out metrics on those) and,
-    with `save`, write it beside the backbones. Returns the fit summary."""
+    with `save`, write it beside the backbones. `recolor` as for `build_default_backbones` (fit the detector
+    on the frames its backbones saw). Returns the fit summary."""
     from .goal_cues import fit_goal_detector, save_goal_detector
 
     t0 = time.perf_counter()
-    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache)
+    data = load_or_render_frames(preset, frames, seed=seed, frames_cache=frames_cache, recolor=recolor)
     render_s = time.perf_counter() - t0
     train, val = split_by_house(data, val_houses)
     backbones = load_backbones(backbones_dir)
     detector, summary = fit_goal_detector(backbones, train, epochs=epochs, seed=seed,
                                           val_frames=val if val_houses else None)
     seeds = sorted({int(s) for s in train["house_seed"]})
-    summary.update({"preset": preset, "frames": len(train["rgb"]), "render_seconds": round(render_s, 1),
+    summary.update({"preset": preset, "frames": len(train["rgb"]), "recolor": float(recolor),
+                    "render_seconds": round(render_s, 1),
                     "fit_seconds": round(time.perf_counter() - t0 - render_s, 1),
                     "val_house_seeds": sorted({int(s) for s in val["house_seed"]})})
     if save:

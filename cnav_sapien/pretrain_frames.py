@@ -40,9 +40,10 @@ def pretrain_episodes(preset: str, per_category: int, seed: int = 0, houses: int
 
 def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None = None, every: int = 2,
                            noise: float = 0.3, seed: int = 0, min_pixels: int = 80, columns: int = 4,
-                           houses: int | None = None) -> dict[str, torch.Tensor]:
+                           houses: int | None = None, recolor: float = 0.0) -> dict[str, torch.Tensor]:
     """`frames` labelled frames: {"rgb" uint8 [N,H,W,3], "depth" float16 [N,H,W,1], "visible" bool [N,21],
-    "distance" float32 [N,21] (NaN where not visible), "columns" bool [N,21,columns], "house_seed" int64 [N]}.
+    "distance" float32 [N,21] (NaN where not visible), "columns" bool [N,21,columns], "house_seed" int64 [N],
+    "recolor" float32 [N] (the houses' `recolor_objects` probability: objects with random part colours)}.
     A category appears in a band when at least `min_pixels / columns` of its pixels lie there. Episodes (sorted
     by house, so houses are built once per pass) number about `frames / 15` unless `per_category` is given, so
     the frames come from every pretraining house."""
@@ -55,7 +56,7 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None
     path = data_root() / "pretrain" / f"{preset}_episodes.json"
     save_episodes(path, episodes)
     env = gym.make("CNavObjectNav-v1", preset=preset, house_range="pretrain", episodes_path=str(path),
-                   expert_observation=True, library=p.library)
+                   expert_observation=True, library=p.library, recolor_objects=recolor)
     base = env.unwrapped
     rng = np.random.default_rng(seed)
     out = {k: [] for k in ("rgb", "depth", "visible", "distance", "columns", "house_seed")}
@@ -98,4 +99,5 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None
         "distance": torch.from_numpy(np.stack(out["distance"])),
         "columns": torch.from_numpy(np.stack(out["columns"])),
         "house_seed": torch.tensor(out["house_seed"], dtype=torch.int64),
+        "recolor": torch.full((len(out["rgb"]),), float(recolor), dtype=torch.float32),
     }

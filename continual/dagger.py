@@ -166,8 +166,10 @@ class DaggerConfig:
     out: str = "runs/dagger"
 
     def identity(self) -> dict:
-        """What a resumed folder must share (worker counts and the output folder may differ)."""
-        return {k: v for k, v in asdict(self).items() if k not in ("collect_workers", "eval_workers", "out")}
+        """What a resumed folder must share (worker counts, the output folder and the number of rounds may
+        differ: a finished run is extended by asking for more rounds)."""
+        return {k: v for k, v in asdict(self).items()
+                if k not in ("collect_workers", "eval_workers", "out", "rounds")}
 
 
 def _check(cfg: DaggerConfig) -> None:
@@ -197,10 +199,11 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
             stored = json.loads(config_path.read_text())
         except json.JSONDecodeError:
             raise DaggerError(f"{config_path} is corrupt; choose another --out") from None
-        if stored != cfg.identity():
-            diff = next(k for k in cfg.identity() if stored.get(k) != cfg.identity()[k])
+        ident = cfg.identity()
+        if {k: stored.get(k) for k in ident} != ident:  # a folder written before `rounds` left the identity has it
+            diff = next(k for k in ident if stored.get(k) != ident[k])
             raise DaggerError(f"{out} holds a DAgger run with {diff}={stored.get(diff)!r}, not "
-                              f"{cfg.identity()[diff]!r}; choose another --out")
+                              f"{ident[diff]!r}; choose another --out")
     elif out.exists() and any(out.iterdir()):
         raise DaggerError(f"{out} holds something else (no config.json); choose another --out")
     else:

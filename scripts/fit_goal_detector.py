@@ -36,6 +36,9 @@ class Args:
     """pretraining houses held out (the last seeds) to report held-out metrics (the shipped detector: 0)"""
     save: bool = True
     """write the detector beside the backbones (--no-save: only print the metrics)"""
+    recolor: float = 0.0
+    """probability that an object of the pretraining houses gets random part colours (domain randomisation;
+    the shipped weights: 0); a frames cache rendered with another value is re-rendered"""
     threads: int = 1
     """torch threads"""
 
@@ -48,7 +51,7 @@ def main(args: Args) -> None:
     torch.set_num_threads(args.threads)
     summary = build_goal_detector(args.backbones, preset=args.preset, frames=args.frames, seed=args.seed,
                                   frames_cache=args.frames_cache, val_houses=args.val_houses, epochs=args.epochs,
-                                  save=args.save)
+                                  save=args.save, recolor=args.recolor)
     print(json.dumps(summary, indent=1))
 
 

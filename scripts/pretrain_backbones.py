@@ -34,6 +34,9 @@ class Args:
     """pretraining houses to render from (default: the preset's, small 24)"""
     val_houses: int = 0
     """pretraining houses held out (the last seeds) to report validation losses (the shipped weights: 0)"""
+    recolor: float = 0.0
+    """probability that an object of the pretraining houses gets random part colours (domain randomisation;
+    the shipped weights: 0); a frames cache rendered with another value is re-rendered"""
     threads: int = 1
     """torch threads (1 stays fast when another job holds the second core)"""
 
@@ -47,7 +50,7 @@ def main(args: Args) -> None:
 
     summary = build_default_backbones(args.preset, args.frames, args.epochs, args.seed, args.out, args.frames_cache,
                                       augment=args.augment, val_houses=args.val_houses,
-                                      houses=args.houses)
+                                      houses=args.houses, recolor=args.recolor)
     print(json.dumps({k: v for k, v in summary.items() if k != "visible_rate"}, indent=1))
 
 

@@ -174,7 +174,7 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
                                                                       monkeypatch):
     from agents.backbones import save_backbones
     from agents.bc import load_policy, save_policy
-    from continual.dagger import DaggerConfig, format_dagger_table, run_dagger
+    from continual.dagger import DaggerConfig, _prepare_dir, format_dagger_table, run_dagger
 
     monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
     save_backbones(tmp_path / "backbones", backbones)
@@ -199,5 +199,10 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     monkeypatch.setattr("continual.dagger.collect_on_policy", lambda *a, **k: pytest.fail("collected again"))
     again = run_dagger(cfg, progress=False)
     assert json.dumps(again["rounds"]) == json.dumps(summary["rounds"])
+    # asking for more rounds extends the run; so does a folder written when `rounds` was part of its identity
+    assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 3})) == tmp_path / "run"
+    config_path = tmp_path / "run" / "config.json"
+    config_path.write_text(json.dumps({**json.loads(config_path.read_text()), "rounds": 1}))
+    assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 2})) == tmp_path / "run"
     with pytest.raises(DaggerError, match="beta"):
         run_dagger(DaggerConfig(**{**cfg.__dict__, "beta": 0.5}), progress=False)

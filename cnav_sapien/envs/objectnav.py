@@ -63,6 +63,8 @@ class CNavObjectNavEnv(BaseEnv):
 
     **Houses:** generated from the episode's house seed (`cnav_sapien.scenes.generate_house`), or read from
     `<scene_dir>/house_<seed>.json` (a saved `SceneSpec`) when `scene_dir` is given and holds that file.
+    `recolor_objects=p` gives each object, with probability p, random part colours (seeded per house and
+    object; used for the backbones' pretraining frames, off elsewhere).
 
     **Randomizations:** episodes (house seed, start pose, goal category) come from the episode JSON of the
     chosen split / stages / house range / preset; `reset(seed=s)` plays episode `s % len(episodes)`,
@@ -83,7 +85,7 @@ class CNavObjectNavEnv(BaseEnv):
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
                  image_size: int | None = None, library: str | None = None, obs_mode: str = "rgb+depth",
                  expert_observation: bool = False, expert: str = "shortest", scene_dir: str | None = None,
-                 **kwargs):
+                 recolor_objects: float = 0.0, **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
@@ -91,6 +93,9 @@ class CNavObjectNavEnv(BaseEnv):
         self.house_range = check_house_range(house_range)
         self.library = library or self.preset.library
         self.scene_dir = None if scene_dir is None else str(scene_dir)
+        if not 0.0 <= float(recolor_objects) <= 1.0:
+            raise EnvConfigError(f"recolor_objects {recolor_objects} outside 0 .. 1")
+        self.recolor_objects = float(recolor_objects)
         self.expert_observation = bool(expert_observation)
         if expert not in EXPERTS:
             raise EnvConfigError(f"unknown expert {expert!r} (expected one of: {', '.join(EXPERTS)})")
@@ -204,7 +209,7 @@ class CNavObjectNavEnv(BaseEnv):
     def _load_scene(self, options: dict):
         self.house = load_house(self.episode.house_seed, self.preset.house, self.library, self.scene_dir)
         self._loaded_house_seed = self.episode.house_seed
-        self.house_actors = build_house_actors(self.scene, self.house.spec)
+        self.house_actors = build_house_actors(self.scene, self.house.spec, recolor=self.recolor_objects)
 
     def _load_lighting(self, options: dict):
         self.scene.set_ambient_light([0.45, 0.45, 0.45])
