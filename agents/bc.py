@@ -231,19 +231,26 @@ def train_bc(
             "history": history}
 
 
+BACKBONES_KEY = "backbones"  # checkpoint `extra` key: the backbone_id the policy was trained on
+
 def save_policy(path: str | Path, policy: NavPolicy, config: PolicyConfig | None = None, *,
-                extra: dict | None = None) -> Path:
+                extra: dict | None = None, backbones_id: str | None = None) -> Path:
     """Write arch, config, weights and their sha256 atomically to `path`.
 
     `config` is the PolicyConfig the policy was built with (default: `policy.config`); a different one is
     refused, so that `load_policy` rebuilds exactly this model. `extra` (JSON-like) is stored alongside.
+    `backbones_id` (`agents.feature_cache.backbone_id` of the frozen backbones it was trained on; default: the
+    policy's own `backbones_id` when it was loaded from a checkpoint) is stored in `extra["backbones"]`, so
+    evaluation refuses other backbones of the same sizes instead of silently feeding it foreign features.
     """
     config = config or policy.config
     if config != policy.config:
         raise PolicyCheckpointError(f"save_policy: config {config} is not the policy's own config {policy.config}")
+    backbones_id = backbones_id or getattr(policy, "backbones_id", None)
+    extra = {**(extra or {}), **({BACKBONES_KEY: backbones_id} if backbones_id else {})}
     state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
     payload = {"format": CHECKPOINT_FORMAT, "arch": policy.arch, "config": config.to_dict(), "state_dict": state,
-               "sha256": state_dict_digest(state), "extra": extra or {}}
+               "sha256": state_dict_digest(state), "extra": extra}
     atomic_torch_save(payload, path)
     return Path(path)
 
@@ -268,7 +275,9 @@ def read_checkpoint(path: str | Path) -> dict:
 
 def load_policy(path: str | Path, arch: str | None = None, *, map_location: str | torch.device = "cpu"
                 ) -> NavPolicy:
-    """Rebuild the checkpoint's policy and load its weights; with `arch`, refuse a checkpoint of another arch."""
+    """Rebuild the checkpoint's policy and load its weights; with `arch`, refuse a checkpoint of another arch.
+    The policy's `backbones_id` is the id of the backbones it was trained on (None in checkpoints written
+    before it was recorded)."""
     payload = read_checkpoint(path)
     stored = payload["arch"]
     if arch is not None and check_arch(arch) != stored:
@@ -280,4 +289,5 @@ def load_policy(path: str | Path, arch: str | None = None, *, map_location: str 
         first = str(e).strip().splitlines()[0]
         raise PolicyCheckpointError(f"policy checkpoint {path} does not fit its own arch {stored!r}: {first}"
                                     ) from None
+    policy.backbones_id = payload["extra"].get(BACKBONES_KEY)
     return policy.to(map_location)

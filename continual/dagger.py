@@ -278,7 +278,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
         log = train_bc(policy, lambda data=data: data.batches(batch_size), steps=steps, lr=_learning_rate(run_cfg),
                        progress=progress)
         policy.eval()
-        save_policy(round_dir / "policy.pt", policy)
+        save_policy(round_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
         result = evaluate_policy(policy, backbones, **eval_kwargs)
         summary = {"round": r, "collection": stats, "train_steps": steps, "train_seconds": round(log["seconds"], 1),
                    "train_frames": data.frames(), "train_trajectories": len(data),

@@ -820,6 +820,13 @@ def _check_compatible(policy: RolloutPolicy, backbones, max_steps: int) -> None:
         want = getattr(config, key, got)
         if want != got:
             raise EvaluationError(f"policy expects {key} {want}, but the backbones give {got}")
+    trained_on = getattr(policy, "backbones_id", None)
+    if trained_on is not None:
+        from agents.feature_cache import backbone_id
+
+        if backbone_id(backbones) != trained_on:
+            raise EvaluationError(f"policy was trained on backbones {trained_on}, not on these "
+                                  f"({backbone_id(backbones)}); pass the --backbones it was trained with")
     max_len = getattr(getattr(policy, "decoder", None), "max_len", None)
     if max_len is not None and max_steps > max_len:
         raise EvaluationError(f"max_steps {max_steps} exceeds the decoder's max_len {max_len}")

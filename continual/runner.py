@@ -321,7 +321,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
         result["train_terms"] = final_loss_terms(log["history"])
-        save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), {"stage": stage, "index": k + 1})
+        save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), {"stage": stage, "index": k + 1},
+                   backbone_id(backbones))
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
     memory = strategy.memory_report()
@@ -347,11 +348,12 @@ def final_loss_terms(history: list[dict], tail: float = 0.1) -> dict[str, float]
     return {k: sum(h[k] for h in last if k in h) / sum(k in h for h in last) for k in keys}
 
 
-def save_stage(stage_dir: Path, policy, strategy, result: dict, evaluation: dict, done: dict) -> None:
-    """A finished stage's folder: policy, strategy state, result and evaluation, then `done.json` last (its
-    presence is what a resume trusts)."""
+def save_stage(stage_dir: Path, policy, strategy, result: dict, evaluation: dict, done: dict,
+               backbones_id: str | None = None) -> None:
+    """A finished stage's folder: policy (with the id of the backbones it was trained on), strategy state,
+    result and evaluation, then `done.json` last (its presence is what a resume trusts)."""
     stage_dir.mkdir(parents=True, exist_ok=True)
-    save_policy(stage_dir / "policy.pt", policy)
+    save_policy(stage_dir / "policy.pt", policy, backbones_id=backbones_id)
     strategy.save(stage_dir / "strategy")
     _write_json(stage_dir / "result.json", result)
     _write_json(stage_dir / "evaluation.json", evaluation)
@@ -397,7 +399,7 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     result = json.loads((source / "stage_1" / "result.json").read_text())
     evaluation = json.loads((source / "stage_1" / "evaluation.json").read_text())
     save_stage(stage_dir, policy, strategy, result, evaluation,
-               {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)})
+               {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)}, backbones_id)
     return policy, result
 
 
@@ -471,6 +473,7 @@ class SingleStageConfig:
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
     """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
+    from agents.feature_cache import backbone_id
     from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
     from continual.evaluate import evaluate_policy
 
@@ -498,7 +501,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     policy.eval()
     out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_policy(out_dir / "policy.pt", policy)
+    save_policy(out_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
     kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
                   max_steps=preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from agents.backbones import SmallBackboneConfig, save_backbones, small_backbones
-from agents.bc import save_policy
+from agents.bc import load_policy, save_policy
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from cnav_sapien.constants import STOP
@@ -202,13 +202,32 @@ def test_mismatched_backbones_are_refused(backbones):
         evaluate_policy(policy, backbones, split="hm3d", preset="tiny", categories=["bed"], progress=False)
 
 
+def test_backbones_other_than_the_trained_ones_are_refused(backbones, tmp_path):
+    """Same sizes, other weights: the checkpoint's recorded backbone id catches it (features would be foreign)."""
+    from agents.feature_cache import backbone_id
+
+    torch.manual_seed(123)
+    other = small_backbones(TINY_BACKBONES).eval().requires_grad_(False)
+    save_policy(tmp_path / "p.pt", walking_policy("rnn"), backbones_id=backbone_id(backbones))
+    policy = load_policy(tmp_path / "p.pt")
+    assert policy.backbones_id == backbone_id(backbones) != backbone_id(other)
+    with pytest.raises(EvaluationError, match="trained on backbones .*pass the --backbones"):
+        evaluate_policy(policy, other, split="hm3d", preset="tiny", categories=["bed"], progress=False)
+    save_policy(tmp_path / "again.pt", policy)  # a loaded policy saved again keeps its backbones
+    assert load_policy(tmp_path / "again.pt").backbones_id == backbone_id(backbones)
+    save_policy(tmp_path / "old.pt", make_policy("rnn", TINY_POLICY))  # no record (older checkpoints): no check
+    assert load_policy(tmp_path / "old.pt").backbones_id is None
+
+
 def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate_policy.py"), *args],
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 def test_cli_checkpoint_json(backbones, tmp_path):
-    save_policy(tmp_path / "policy.pt", walking_policy("rnn"))
+    from agents.feature_cache import backbone_id
+
+    save_policy(tmp_path / "policy.pt", walking_policy("rnn"), backbones_id=backbone_id(backbones))
     save_backbones(tmp_path / "backbones", backbones)
     proc = _cli("--checkpoint", str(tmp_path / "policy.pt"), "--arch", "rnn", "--backbones",
                 str(tmp_path / "backbones"), "--stages", "1", "--categories", "plant", "--max-steps", "5",
