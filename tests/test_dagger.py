@@ -11,9 +11,9 @@ import json
 
 import pytest
 import torch
+from tiny_models import TINY_POLICY, tiny_backbone_config
 
-from agents.backbones import SmallBackboneConfig, small_backbones
-from agents.policy import PolicyConfig
+from agents.backbones import small_backbones
 from agents.registry import make_policy
 from cnav_sapien.constants import MOVE_FORWARD, STOP, TURN_LEFT
 from cnav_sapien.episodes import get_episodes
@@ -28,10 +28,7 @@ from continual.dagger import (
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-TINY_BACKBONES = SmallBackboneConfig(image_size=128, rgb_channels=(8, 8, 8), rgb_dim=16,
-                                     depth_channels=(8, 8, 8), depth_dim=8)
-TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
-                           rnn_hidden=32, bev_dim=16)
+TINY_BACKBONES = tiny_backbone_config(128)
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from tiny_models import TINY_POLICY, tiny_backbone_config
 
-from agents.backbones import SmallBackboneConfig, save_backbones, small_backbones
+from agents.backbones import save_backbones, small_backbones
 from agents.bc import load_policy, save_policy
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
@@ -22,10 +23,7 @@ from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, for
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = 32
-TINY_BACKBONES = SmallBackboneConfig(image_size=IMAGE, rgb_channels=(8, 8, 8), rgb_dim=16,
-                                     depth_channels=(8, 8, 8), depth_dim=8)
-TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
-                           rnn_hidden=32, bev_dim=16)
+TINY_BACKBONES = tiny_backbone_config(IMAGE)
 
 
 @pytest.fixture(scope="module")

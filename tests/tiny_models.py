@@ -1,0 +1,16 @@
+"""Model sizes the rollout tests share: small enough that a closed-loop episode costs only the rendering."""
+
+from __future__ import annotations
+
+from agents.backbones import SmallBackboneConfig
+from agents.policy import PolicyConfig
+
+
+def tiny_backbone_config(image_size: int) -> SmallBackboneConfig:
+    """8-channel CNNs giving 16-d RGB and 8-d depth features (what `TINY_POLICY` expects)."""
+    return SmallBackboneConfig(image_size=image_size, rgb_channels=(8, 8, 8), rgb_dim=16,
+                               depth_channels=(8, 8, 8), depth_dim=8)
+
+
+TINY_POLICY = PolicyConfig(rgb_dim=16, depth_dim=8, d_model=32, num_heads=4, ff_dim=64, transformer_layers=1,
+                           rnn_hidden=32, bev_dim=16)
