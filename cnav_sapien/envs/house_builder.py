@@ -47,8 +47,9 @@ def recoloured_shapes(path: str, scale: tuple[float, float, float], rng: np.rand
     """The model's render shapes built from its geometry with *fresh* materials: each part a random colour
     (`rng`), or its own colour when `rng` is None (the same picture as loading the file).
 
-    Why fresh shapes and not edited materials: SAPIEN caches a loaded GLB's materials across actors and
-    scenes, so editing them would recolour every later house that uses the model."""
+    Why fresh shapes and not edited materials: SAPIEN's resource manager can hand the same loaded mesh and
+    materials to every shape made from one file, so editing them could recolour other objects and later
+    houses that use the model (the tests check that a plain house after a recoloured one is unchanged)."""
     shapes = []
     for vertices, triangles, normals, uvs, colour, metallic, roughness in _visual_parts(path):
         if rng is not None:
