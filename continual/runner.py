@@ -71,6 +71,7 @@ class RunConfig:
     torch_threads: int = 1  # 2 threads are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared
     policy_overrides: dict = field(default_factory=dict)
     first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
+    first_stage_policy: str | None = None  # a policy checkpoint used as stage 1 instead of training it (see below)
     decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (continual.evaluate)
     temperature: float = 1.0  # softmax temperature of decoding="sample"
     stop_threshold: float = 0.0  # evaluation takes `stop` only at p(stop) >= this (0: never overrides)
@@ -81,7 +82,8 @@ class RunConfig:
         abl = "+".join(self.ablations)
         method = f"{self.method}-{abl}" if abl else self.method
         order = "" if tuple(self.stage_order) == (1, 2, 3, 4) else "__order" + "".join(map(str, self.stage_order))
-        return f"{self.arch}__{method}__{self.split}__{self.preset}__{self.seed}{order}"
+        start = "__s1policy" if self.first_stage_policy else ""
+        return f"{self.arch}__{method}__{self.split}__{self.preset}__{self.seed}{order}{start}"
 
     def identity(self) -> dict:
         """The fields a resumed run must share with the run folder."""
@@ -99,6 +101,8 @@ class RunConfig:
             d.pop("demo_expert")
         if d["length_buckets"] == 0:  # likewise
             d.pop("length_buckets")
+        if d["first_stage_policy"] is None:  # likewise; a given checkpoint path changes every result
+            d.pop("first_stage_policy")
         return d
 
 
@@ -149,7 +153,13 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise RunError(f"ablations {list(cfg.ablations)} only apply to method 'cnav' (got {cfg.method!r})")
     if cfg.batch_size is not None and cfg.batch_size < 1:
         raise RunError(f"batch_size must be >= 1 (got {cfg.batch_size})")
-    make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch)  # validates method / arch pairing
+    strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch)  # validates method / arch pairing
+    if cfg.first_stage_policy:
+        if cfg.first_stage_from:
+            raise RunError("give first_stage_from or first_stage_policy, not both")
+        if not strategy.first_stage_is_plain_bc():
+            raise RunError(f"first_stage_policy: method {cfg.method!r} does not train plain BC in its first stage, "
+                           "so a policy trained elsewhere cannot stand in for it")
     return cfg
 
 
@@ -274,6 +284,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(cfg)  # after the seed, as before: building the CNNs draws random numbers
     detector = goal_detector_for(cfg)
+    first_policy = load_first_stage_policy(cfg, backbones) if cfg.first_stage_policy else None  # before any work
     run_dir = prepare_run_dir(cfg, backbone_id(backbones))
     policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
@@ -302,13 +313,22 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             print(f"stage 1 ({stage}: {', '.join(new)}) adopted from {cfg.first_stage_from}: SR {result['sr']:.1f}")
             continue
         t0 = time.perf_counter()
-        strategy.before_stage(k, policy, data)
-        batch_size = cfg.batch_size or preset.batch_size
-        steps = _train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
-        lr = _learning_rate(cfg)
-        log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
-                       lr=lr, extra_loss=strategy.extra_loss, progress=progress)
-        strategy.after_stage(k, policy, data)
+        done = {"stage": stage, "index": k + 1}
+        if k == 0 and first_policy is not None:
+            # stage 1 is the given checkpoint: the strategy's hooks run on it (buffers, memories), no training
+            policy = first_policy
+            strategy.before_stage(k, policy, data)
+            strategy.after_stage(k, policy, data)
+            log = {"steps": 0, "final": {}, "history": []}
+            done["first_stage_policy"] = cfg.first_stage_policy
+        else:
+            strategy.before_stage(k, policy, data)
+            batch_size = cfg.batch_size or preset.batch_size
+            steps = _train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
+            lr = _learning_rate(cfg)
+            log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
+                           lr=lr, extra_loss=strategy.extra_loss, progress=progress)
+            strategy.after_stage(k, policy, data)
         train_seconds = time.perf_counter() - t0
         policy.eval()
         evaluation = evaluate_policy(policy, backbones, split=cfg.split, preset=cfg.preset, categories=seen,
@@ -321,8 +341,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
         result["train_terms"] = final_loss_terms(log["history"])
-        save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), {"stage": stage, "index": k + 1},
-                   backbone_id(backbones))
+        save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), done, backbone_id(backbones))
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
     memory = strategy.memory_report()
@@ -405,9 +424,35 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
 
 def _first_stage_provenance(run_dir: Path) -> dict:
     """`{"first_stage_adopted_from": <run folder>}` when stage 1 was adopted (`stage_1/done.json` says so, also
-    after a resume without the flag), else {}: results.json and report.md then show where stage 1 came from."""
+    after a resume without the flag), else {}: results.json and report.md then show where stage 1 came from.
+    (A `first_stage_policy` is part of the identity, so it is in the hyper-parameters already.)"""
     done = json.loads((run_dir / "stage_1" / "done.json").read_text())
     return {"first_stage_adopted_from": done["adopted_from"]} if "adopted_from" in done else {}
+
+
+def load_first_stage_policy(cfg: RunConfig, backbones):
+    """The `first_stage_policy` checkpoint, checked to be what this run would train at stage 1: the run's arch,
+    the policy config the run builds (backbone sizes and `policy_overrides` such as goal cues) and, where the
+    checkpoint records them, the run's backbones. Why: a stronger stage-1 policy trained outside the stage
+    runner (e.g. `scripts/dagger.py`) can then start every method's continual run from the same point."""
+    from dataclasses import asdict
+
+    from agents.bc import load_policy
+
+    from .evaluate import EvaluationError, _check_compatible
+
+    policy = load_policy(cfg.first_stage_policy, cfg.arch)
+    want = asdict(PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides))
+    have = asdict(policy.config)
+    if have != want:
+        diff = sorted(k for k in want if have.get(k) != want[k])
+        raise RunError(f"first_stage_policy {cfg.first_stage_policy} was built with another policy config "
+                       f"(differs in: {', '.join(diff)})")
+    try:
+        _check_compatible(policy, backbones, cfg.eval_max_steps or get_preset(cfg.preset).eval_max_steps)
+    except EvaluationError as e:
+        raise RunError(f"first_stage_policy {cfg.first_stage_policy}: {e}") from None
+    return policy
 
 
 def _train_steps(cfg: RunConfig | SingleStageConfig, preset, epoch_batches: int) -> int:

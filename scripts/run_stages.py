@@ -52,6 +52,10 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
     first_stage_from: str | None = None
     """a run folder of the same configuration but another method whose finished stage 1 this run adopts
     instead of training it again (stage 1 is plain BC for every method); done.json records it"""
+    first_stage_policy: str | None = None
+    """a policy checkpoint (e.g. a DAgger round's policy.pt) that stands in for stage 1: evaluated, the
+    method's stage-1 hooks run on it, no training; it must match the run's arch, policy options (e.g.
+    --goal-cues) and backbones; its path is part of the run's identity and name (suffix __s1policy)"""
 
 
 def main(args: Args) -> None:
@@ -66,6 +70,7 @@ def main(args: Args) -> None:
                     eval_workers=args.eval_workers,
                     eval_episodes_per_category=args.eval_episodes_per_category, backbones=args.backbones,
                     random_start=args.random_start, first_stage_from=args.first_stage_from,
+                    first_stage_policy=args.first_stage_policy,
                     policy_overrides=args.policy_overrides(), **args.decoding_kwargs())
     results = run_stages(cfg)
     print(format_results_table(results))

@@ -222,3 +222,34 @@ def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
                           backbone_id(backbones))
     with pytest.raises(RunError, match="not a run folder with a finished stage 1"):
         adopt_first_stage(replay_cfg, tmp_path / "nothing", strategy, data, tmp_path / "y", backbone_id(backbones))
+
+
+def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
+    """`first_stage_policy`: stage 1 is the checkpoint itself (no training; evaluated like a trained stage, so
+    the same policy gets the same stage-1 result), later stages train from it; the path is identity; a
+    checkpoint of another policy config or arch, or together with first_stage_from, is refused in one line."""
+    from agents.bc import load_policy
+
+    cfg, _, results = finished_run
+    checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
+    start_cfg = _cfg(tmp_path, first_stage_policy=str(checkpoint), max_train_steps=1)
+    assert start_cfg.name().endswith("__s1policy")
+    assert start_cfg.identity()["first_stage_policy"] == str(checkpoint)
+    assert "first_stage_policy" not in _cfg(tmp_path).identity()  # older folders keep their identity
+    started = run_stages(start_cfg, progress=False)
+    first = started["stages"][0]
+    assert first["train_steps"] == 0 and first["sr"] == results["stages"][0]["sr"]
+    assert first["per_category"] == results["stages"][0]["per_category"]
+    run_dir = tmp_path / "runs" / start_cfg.name()
+    assert json.loads((run_dir / "stage_1" / "done.json").read_text())["first_stage_policy"] == str(checkpoint)
+    stage_1 = load_policy(run_dir / "stage_1" / "policy.pt").state_dict()
+    source = load_policy(checkpoint).state_dict()
+    assert all(torch.equal(v, stage_1[k]) for k, v in source.items())
+    assert started["stages"][1]["train_steps"] >= 1 and len(started["stages"]) == 4
+    with pytest.raises(RunError, match="another policy config .*goal_cues"):
+        run_stages(_cfg(tmp_path, first_stage_policy=str(checkpoint), policy_overrides={"goal_cues": True}),
+                   progress=False)
+    with pytest.raises(ValueError, match="holds arch 'transformer', not 'rnn'"):
+        run_stages(_cfg(tmp_path, arch="rnn", first_stage_policy=str(checkpoint)), progress=False)
+    with pytest.raises(RunError, match="not both"):
+        validate(_cfg(tmp_path, first_stage_policy=str(checkpoint), first_stage_from=str(tmp_path)))
