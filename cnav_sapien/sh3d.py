@@ -22,7 +22,6 @@ cost; SAPIEN renders the resulting GLB materials' base colours directly.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import io
 import json
@@ -34,7 +33,6 @@ import time
 import zipfile
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -51,7 +49,7 @@ from .assets import (
     stable_hash,
 )
 from .constants import CATEGORIES
-from .fileio import atomic_write_bytes
+from .fileio import atomic_write_bytes, directory_lock, file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -818,26 +816,6 @@ def sh3d_cache_dir() -> Path:
     return cache_root() / "sh3d"
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
-@contextmanager
-def _locked(directory: Path) -> Iterator[None]:
-    """An exclusive lock on the cache folder, so parallel processes convert each model once."""
-    directory.mkdir(parents=True, exist_ok=True)
-    with (directory / ".lock").open("w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
 def _read_index(path: Path) -> dict:
     if not path.is_file():
         return {}
@@ -872,7 +850,7 @@ def ensure_converted(
     entries: list[ManifestEntry], manifest_hash: str, furniture: Path, directory: Path, *, workers: int = 1
 ) -> dict[str, dict]:
     """Convert what the cache lacks; returns the index records of the models that converted."""
-    with _locked(directory):
+    with directory_lock(directory):  # parallel processes convert each model once
         index_path = directory / "index.json"
         index = _read_index(index_path)
         if index and index.get("cache_version") != CACHE_VERSION:

@@ -26,7 +26,7 @@ from agents.registry import check_arch, make_policy
 from cnav_sapien.assets import data_root
 from cnav_sapien.constants import PAPER, constants_as_dict
 from cnav_sapien.expert import EXPERTS
-from cnav_sapien.fileio import atomic_write_bytes
+from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
@@ -101,8 +101,10 @@ class RunConfig:
             d.pop("demo_expert")
         if d["length_buckets"] == 0:  # likewise
             d.pop("length_buckets")
-        if d["first_stage_policy"] is None:  # likewise; a given checkpoint path changes every result
-            d.pop("first_stage_policy")
+        path = d.pop("first_stage_policy")  # likewise when None; a given checkpoint changes every result
+        if path is not None:
+            # its content, not its path: a moved checkpoint still resumes, one replaced in place does not
+            d["first_stage_policy_sha256"] = file_sha256(path) if Path(path).is_file() else None
         return d
 
 
@@ -157,6 +159,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     if cfg.first_stage_policy:
         if cfg.first_stage_from:
             raise RunError("give first_stage_from or first_stage_policy, not both")
+        if not Path(cfg.first_stage_policy).is_file():
+            raise RunError(f"first_stage_policy {cfg.first_stage_policy}: no such checkpoint file")
         if not strategy.first_stage_is_plain_bc():
             raise RunError(f"first_stage_policy: method {cfg.method!r} does not train plain BC in its first stage, "
                            "so a policy trained elsewhere cannot stand in for it")

@@ -279,6 +279,33 @@ def test_resume_after_interruption_neither_duplicates_nor_drops(reference, data_
     assert "collection" not in third and all(third["stages"][s]["status"] == "skipped" for s in STAGES)
 
 
+def test_a_second_collector_waits_for_the_first_then_skips_what_it_finished(reference, data_root, capsys):
+    """Two runs collecting into one folder take turns (an flock on `<split>/<preset>/.lock`): the second says it
+    waits, blocks while the first holds the folder, then finds the stages complete. (flock locks belong to an
+    open file, so a lock held here blocks a thread of this process exactly as it blocks another process.)"""
+    import threading
+
+    from cnav_sapien.demos.store import preset_dir
+    from cnav_sapien.fileio import directory_lock
+
+    _, stages = reference
+    folder = preset_dir("hm3d", "tiny", data_root / "ref")
+    summaries = []
+    second = threading.Thread(target=lambda: summaries.append(
+        collect_demos("hm3d", "tiny", STAGES, data_root / "ref", workers=1, **FAST)))
+    with directory_lock(folder):
+        second.start()
+        deadline = time.time() + 30
+        while "waiting for another process" not in capsys.readouterr().err and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert second.is_alive() and not summaries  # blocked while the folder is held
+    second.join(timeout=60)
+    assert summaries and all(summaries[0]["stages"][s]["status"] == "skipped" for s in STAGES)
+    for stage in STAGES:
+        assert_same(load_stage("hm3d", "tiny", stage, data_root / "ref").data, stages[stage].data)
+
+
 def test_kill_9_never_leaves_a_stage_that_loads_as_complete(reference, data_root):
     _, stages = reference
     root, stage = data_root / "killed", STAGES[0]

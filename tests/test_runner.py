@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import torch
 
+from cnav_sapien.fileio import file_sha256
 from continual.results import load_results
-from continual.runner import RunConfig, RunError, run_stages, validate
+from continual.runner import RunConfig, RunError, prepare_run_dir, run_stages, validate
 
 
 def _cfg(tmp_path, **kw) -> RunConfig:
@@ -234,7 +236,10 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
     start_cfg = _cfg(tmp_path, first_stage_policy=str(checkpoint), max_train_steps=1)
     assert start_cfg.name().endswith("__s1policy")
-    assert start_cfg.identity()["first_stage_policy"] == str(checkpoint)
+    assert start_cfg.identity()["first_stage_policy_sha256"] == file_sha256(checkpoint)
+    moved = tmp_path / "moved.pt"
+    shutil.copy(checkpoint, moved)  # the identity is the checkpoint's content: a copy elsewhere is the same run
+    assert _cfg(tmp_path, first_stage_policy=str(moved), max_train_steps=1).identity() == start_cfg.identity()
     assert "first_stage_policy" not in _cfg(tmp_path).identity()  # older folders keep their identity
     started = run_stages(start_cfg, progress=False)
     first = started["stages"][0]
@@ -253,3 +258,8 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
         run_stages(_cfg(tmp_path, arch="rnn", first_stage_policy=str(checkpoint)), progress=False)
     with pytest.raises(RunError, match="not both"):
         validate(_cfg(tmp_path, first_stage_policy=str(checkpoint), first_stage_from=str(tmp_path)))
+    with pytest.raises(RunError, match="no such checkpoint file"):
+        validate(_cfg(tmp_path, first_stage_policy=str(tmp_path / "missing.pt")))
+    torch.save({"not": "a policy"}, moved)  # replaced in place: the run folder refuses it in one line
+    with pytest.raises(RunError, match="another configuration .*first_stage_policy_sha256"):
+        prepare_run_dir(_cfg(tmp_path, first_stage_policy=str(moved), max_train_steps=1), create=False)

@@ -22,6 +22,7 @@ import hashlib
 import importlib.metadata
 import json
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -40,6 +41,7 @@ from tqdm import tqdm
 from ..constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
 from ..episodes import Episode, content_version, get_episodes, save_episodes
 from ..expert import EXPERTS
+from ..fileio import directory_lock
 from ..presets import PresetError, get_preset
 from ..splits import NUM_STAGES, SplitError, check_split, check_stage
 from ..torchrl_env import INFO_KEYS, make_torchrl_env
@@ -282,7 +284,22 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
     if chunk_frames < 1 or frames_per_batch < 1:
         raise DemoError(f"chunk_frames and frames_per_batch must be >= 1 (got {chunk_frames}, {frames_per_batch})")
     root = demos_root(out_dir, expert)
-    check_preset_dir(preset_dir(split, preset, root))
+    directory = preset_dir(split, preset, root)
+    check_preset_dir(directory)
+    # one collector per folder at a time: a second run (e.g. another method's stage runner) waits, then finds
+    # the stages complete and skips them, instead of both writing chunks under the same names
+    with directory_lock(directory, on_wait=lambda: print(
+            f"waiting for another process collecting demonstrations in {directory}", file=sys.stderr, flush=True)):
+        return _collect_stages(split, preset, stages, root, workers=workers, seed=seed, noise=noise, library=library,
+                               image_size=image_size, chunk_frames=chunk_frames, frames_per_batch=frames_per_batch,
+                               progress=progress, stop_after_chunks=stop_after_chunks, write_stats=write_stats,
+                               expert=expert)
+
+
+def _collect_stages(split: str, preset: str, stages: tuple[int, ...], root: Path, *, workers: int, seed: int,
+                    noise: float, library: str, image_size: int, chunk_frames: int, frames_per_batch: int,
+                    progress: bool, stop_after_chunks: int | None, write_stats: bool, expert: str) -> dict:
+    """`collect_demos` once its arguments are checked and it holds the folder's lock."""
     stores: dict[int, StageStore] = {}
     plan: list[tuple[int, int, Episode]] = []
     for stage in stages:

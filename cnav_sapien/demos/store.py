@@ -42,7 +42,7 @@ MANIFEST = "manifest.json"
 ID_KEYS = ("traj_id", "t", "scene_id", "episode_index", "category", "stage")
 NEXT_KEYS = ("done", "terminated", "truncated", "success", "spl", "reward")
 DIGEST_KEYS = ("traj_id", "t", "action", "episode_index")  # checked on load (cheap; catches most damage)
-PRESET_ENTRIES = ("stats.json", "trajectory_lengths.png")
+PRESET_ENTRIES = ("stats.json", "trajectory_lengths.png", ".lock")  # .lock: `collect_demos` (fileio.directory_lock)
 # collection arguments a manifest omits at their default value (manifests from before the argument existed fit)
 ARGUMENT_DEFAULTS = {"expert": "shortest"}
 
