@@ -102,6 +102,11 @@ class EpisodeRecord:
     stop_prob: float | None = None
     """softmax probability of `stop` (temperature 1) at the last action: how sure the policy was when it
     stopped or timed out (None in records written before it was kept)"""
+    goal_visible: float | None = None
+    """the policy's goal detector (goal cues) at the last action: p(the goal category is in view); None for
+    policies without one. Why: whether false stops happen where the detector sees no goal"""
+    goal_distance: float | None = None
+    """likewise its estimated distance to the goal (metres, clipped to 10)"""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -386,6 +391,8 @@ class EpisodeRunner:
         self.labels = labels
         self.needs_expert = getattr(policy, "needs_expert", False) or labels is not None
         self.bev = getattr(policy, "arch", None) == "bev"
+        encoder = getattr(policy, "encoder", None)
+        self.detector = getattr(encoder, "goal_detector", None)  # goal-cue policies: recorded per episode
         self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
@@ -447,6 +454,16 @@ class EpisodeRunner:
         return ([int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)],
                 stop_probs.tolist())
 
+    def _goal_answer(self, last: TensorDict) -> tuple[list[float], list[float]] | None:
+        """The detector's p(visible) and distance (metres) for each row's goal, or None without a detector."""
+        if self.detector is None:
+            return None
+        from agents.goal_cues import DISTANCE_SCALE
+
+        with torch.inference_mode():
+            cues = self.detector.cue_vector(last["rgb_feat"], last["depth_feat"], last["objectgoal"]).float().cpu()
+        return cues[:, 0].tolist(), (cues[:, 1] * DISTANCE_SCALE).tolist()
+
     def _record_step(self, steps: list[dict], last: TensorDict, k: int, obs: dict, t: int, policy_action: int,
                      seed: int) -> int:
         """Keep row k of this step's policy inputs with the expert's action as the label (`action`, the
@@ -478,6 +495,7 @@ class EpisodeRunner:
         active = [True] * n
         steps = [0] * n
         stop_probs = [0.0] * n
+        goal_seen: list[tuple[float, float] | None] = [None] * n
         infos: list[dict | None] = [None] * n
         poses = [[env.unwrapped.agent_pose[:2]] for env in envs]
         frames = [[_video_frame(o["rgb"][0].numpy(), o["depth"][0].numpy())] for o in obs] if self.video_dir else None
@@ -492,6 +510,7 @@ class EpisodeRunner:
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
             actions, p_stop = self._choose(logits, generators)
+            answer = self._goal_answer(last)
             if recorded is not None:
                 for k in rows:
                     actions[k] = self._record_step(recorded[k], last, k, obs[k], steps[k], actions[k], seeds[k])
@@ -499,6 +518,8 @@ class EpisodeRunner:
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
                 steps[k] += 1
                 stop_probs[k] = p_stop[k]
+                if answer is not None:
+                    goal_seen[k] = (answer[0][k], answer[1][k])
                 poses[k].append(envs[k].unwrapped.agent_pose[:2])
                 if frames is not None:
                     frames[k].append(_video_frame(obs[k]["rgb"][0].numpy(), obs[k]["depth"][0].numpy()))
@@ -514,7 +535,9 @@ class EpisodeRunner:
                 success=bool(info["success"][0]), spl=float(info["spl"][0]), soft_spl=float(info["soft_spl"][0]),
                 steps=steps[k], distance_to_goal=d if math.isfinite(d) else None,
                 geodesic_distance=float(episode.geodesic_distance), path_length=float(info["path_length"][0]),
-                called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k])
+                called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k],
+                goal_visible=None if goal_seen[k] is None else goal_seen[k][0],
+                goal_distance=None if goal_seen[k] is None else goal_seen[k][1])
             records.append(record)
             if recorded is not None:
                 self.trajectories.append(_stack_steps(recorded[k]))

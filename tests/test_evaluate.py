@@ -70,6 +70,28 @@ def test_policy_evaluation_metrics_are_sane(backbones, tmp_path):
     assert all(Path(p).stat().st_size > 0 for p in result.videos + result.topdowns)
     assert len(result.videos) == len(result.topdowns) == 4
     assert policy.training  # restored after evaluation
+    assert all(e.goal_visible is None and e.goal_distance is None for e in result.episodes)  # no detector
+
+
+def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
+    """A policy with goal cues records its detector's p(visible) and distance for the goal at its last action
+    (why a false stop happened: with or without the goal in view); both survive the workers' JSON."""
+    from dataclasses import replace
+
+    from agents.goal_cues import GoalDetector
+
+    torch.manual_seed(1)
+    policy = make_policy("rnn", replace(TINY_POLICY, goal_cues=True))
+    g = torch.Generator().manual_seed(0)
+    policy.encoder.goal_detector.load_heads({k: torch.randn(v.shape, generator=g) for k, v in GoalDetector(
+        TINY_POLICY.rgb_dim, TINY_POLICY.depth_dim).state_dict().items() if k != "fitted"})
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=4, episodes_limit=2, image_size=IMAGE,
+                  progress=False, batch_envs=2)
+    one = evaluate_policy(policy, backbones, **kwargs)
+    assert all(0.0 <= e.goal_visible <= 1.0 and 0.0 <= e.goal_distance <= 10.0 for e in one.episodes)
+    assert len({e.goal_visible for e in one.episodes}) == 2  # per episode, from its own last frame
+    two = evaluate_policy(policy, backbones, workers=2, **kwargs)
+    assert [e.to_json() for e in two.episodes] == [e.to_json() for e in one.episodes]
 
 
 def test_workers_equal_one_worker(backbones):
