@@ -143,6 +143,7 @@ class EvalResult:
     decoding: str = "greedy"
     temperature: float = 1.0
     stop_threshold: float = 0.0
+    stop_gate: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -218,6 +219,8 @@ def format_table(result: EvalResult) -> str:
              f"max {result.max_steps} steps"
              + (f", sampled actions at temperature {result.temperature:g}" if result.decoding == "sample" else "")
              + (f", stop only at p(stop) >= {result.stop_threshold:g}" if result.stop_threshold > 0 else "")
+             + (f", stop only where the goal detector sees the goal (p >= {result.stop_gate:g})"
+                if result.stop_gate > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():
@@ -376,7 +379,7 @@ class EpisodeRunner:
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
                  decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-                 labels: OnPolicyLabels | None = None, expert: str = "shortest"):
+                 stop_gate: float = 0.0, labels: OnPolicyLabels | None = None, expert: str = "shortest"):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -393,6 +396,8 @@ class EpisodeRunner:
         self.bev = getattr(policy, "arch", None) == "bev"
         encoder = getattr(policy, "encoder", None)
         self.detector = getattr(encoder, "goal_detector", None)  # goal-cue policies: recorded per episode
+        self.stop_gate = float(stop_gate)
+        check_stop_gate(policy, self.stop_gate)
         self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
@@ -439,15 +444,19 @@ class EpisodeRunner:
                                           torch.cat([o["tilt"] for o in obs]).reshape(n))
         return TensorDict(data, batch_size=[n]).to(self.device)
 
-    def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None
-                ) -> tuple[list[int], list[float]]:
+    def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None,
+                goal_visible: list[float] | None = None) -> tuple[list[int], list[float]]:
         """One action per row: argmax, or a draw of row k by generator k (rows never share randomness); and
-        each row's p(stop). Rows whose p(stop) is under `stop_threshold` choose among the other actions."""
+        each row's p(stop). Rows whose p(stop) is under `stop_threshold`, or whose goal detector's p(visible)
+        is under `stop_gate`, choose among the other actions."""
         logits = logits.detach().float().cpu()
         stop_probs = torch.softmax(logits, dim=-1)[:, STOP]
         if self.stop_threshold > 0:
             logits = logits.clone()
             logits[stop_probs < self.stop_threshold, STOP] = -math.inf
+        if self.stop_gate > 0 and goal_visible is not None:
+            logits = logits.clone()
+            logits[torch.tensor(goal_visible) < self.stop_gate, STOP] = -math.inf
         if generators is None:
             return logits.argmax(-1).tolist(), stop_probs.tolist()
         probs = torch.softmax(logits / self.temperature, dim=-1)
@@ -509,8 +518,8 @@ class EpisodeRunner:
             if logits.shape != (n, NUM_ACTIONS):
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
-            actions, p_stop = self._choose(logits, generators)
             answer = self._goal_answer(last)
+            actions, p_stop = self._choose(logits, generators, None if answer is None else answer[0])
             if recorded is not None:
                 for k in rows:
                     actions[k] = self._record_step(recorded[k], last, k, obs[k], steps[k], actions[k], seeds[k])
@@ -699,6 +708,7 @@ def evaluate_policy(
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
     house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
+    stop_gate: float = 0.0,
 ) -> EvalResult:
     """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
@@ -721,6 +731,9 @@ def evaluate_policy(
             per episode seeded by its `episode_seed`); temperature: > 0, used by "sample" only.
         stop_threshold: in [0, 1): `stop` is only taken where its probability (softmax at temperature 1) is at
             least this; elsewhere the best (or a sampled) other action. 0 (the default) never overrides.
+        stop_gate: in [0, 1), policies with goal cues only: `stop` is only taken where the policy's goal
+            detector gives the goal category p(visible) >= this in the current frame (a stop verified by the
+            detector); elsewhere the best (or a sampled) other action. 0 (the default) never overrides.
     """
     from cnav_sapien.presets import get_preset
 
@@ -733,14 +746,15 @@ def evaluate_policy(
     _check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
-    check_decoding(decoding, temperature, stop_threshold)
+    check_decoding(decoding, temperature, stop_threshold, stop_gate)
+    check_stop_gate(policy, stop_gate)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     records, _, seconds = rollout_episodes(
         policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
         video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
         batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
-        stop_threshold=stop_threshold)
+        stop_threshold=stop_threshold, stop_gate=stop_gate)
     per_category, sr, spl, soft_spl = aggregate(records, categories)
     return EvalResult(
         policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
@@ -750,7 +764,7 @@ def evaluate_policy(
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
         house_range=house_range, decoding=decoding, temperature=float(temperature),
-        stop_threshold=float(stop_threshold))
+        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate))
 
 
 def rollout_episodes(
@@ -758,8 +772,8 @@ def rollout_episodes(
     max_steps: int = NAV.max_episode_steps, seed: int = 0, video_dir: str | Path | None = None,
     topdown_dir: str | Path | None = None, library: str | None = None, progress: bool = True,
     image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
-    temperature: float = 1.0, stop_threshold: float = 0.0, labels: OnPolicyLabels | None = None,
-    expert: str = "shortest", desc: str | None = None,
+    temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0,
+    labels: OnPolicyLabels | None = None, expert: str = "shortest", desc: str | None = None,
 ) -> tuple[list[EpisodeRecord], list[TensorDict], float]:
     """Play `episodes` (of `house_range` houses) with `policy`: (records in episode order, the recorded
     trajectories in the same order when `labels` is given (else []), wall seconds). `evaluate_policy` and
@@ -776,7 +790,7 @@ def rollout_episodes(
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
                          decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
-                         labels=labels, expert=expert)
+                         stop_gate=stop_gate, labels=labels, expert=expert)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()
@@ -798,15 +812,25 @@ def rollout_episodes(
     return [records[i] for i in range(len(episodes))], ordered, seconds
 
 
-def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0) -> None:
+def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0, stop_gate: float = 0.0
+                   ) -> None:
     """One-line refusal of an unknown decoding, a temperature that is not a positive finite number or a stop
-    threshold outside [0, 1)."""
+    threshold or stop gate outside [0, 1)."""
     if decoding not in DECODINGS:
         raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
     if not (math.isfinite(float(temperature)) and float(temperature) > 0):
         raise EvaluationError(f"temperature must be > 0, got {temperature}")
     if not 0.0 <= float(stop_threshold) < 1.0:
         raise EvaluationError(f"stop threshold must be in [0, 1), got {stop_threshold}")
+    if not 0.0 <= float(stop_gate) < 1.0:
+        raise EvaluationError(f"stop gate must be in [0, 1), got {stop_gate}")
+
+
+def check_stop_gate(policy: RolloutPolicy, stop_gate: float) -> None:
+    """A stop gate needs the policy's goal detector (goal cues); one line for a policy without one."""
+    if stop_gate > 0 and getattr(getattr(policy, "encoder", None), "goal_detector", None) is None:
+        raise EvaluationError(f"a stop gate needs a policy with goal cues (its goal detector decides); "
+                              f"{policy_name(policy)} has none")
 
 
 def _evaluate_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar

@@ -75,6 +75,7 @@ class RunConfig:
     decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (continual.evaluate)
     temperature: float = 1.0  # softmax temperature of decoding="sample"
     stop_threshold: float = 0.0  # evaluation takes `stop` only at p(stop) >= this (0: never overrides)
+    stop_gate: float = 0.0  # evaluation takes `stop` only where the goal detector's p(visible) >= this (0: off)
 
     def name(self) -> str:
         if self.run_name:
@@ -97,6 +98,8 @@ class RunConfig:
             d.pop("temperature")
         if d["stop_threshold"] == 0.0:  # likewise
             d.pop("stop_threshold")
+        if d["stop_gate"] == 0.0:  # likewise
+            d.pop("stop_gate")
         if d["demo_expert"] == "shortest":  # likewise
             d.pop("demo_expert")
         if d["length_buckets"] == 0:  # likewise
@@ -135,7 +138,9 @@ def check_training_options(cfg: RunConfig | SingleStageConfig) -> None:
     Checked before any work so that a bad value is one line, not a failure after collection or training.
     """
     check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold)
+    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold, cfg.stop_gate)
+    if cfg.stop_gate > 0 and not cfg.policy_overrides.get("goal_cues"):
+        raise RunError("a stop gate needs a policy with goal cues (--goal-cues): its goal detector decides")
     if not isinstance(cfg.length_buckets, int) or cfg.length_buckets < 0:
         raise RunError(f"length_buckets must be an integer >= 0 (got {cfg.length_buckets!r})")
     if cfg.demo_expert not in EXPERTS:
@@ -340,7 +345,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress,
                                      decoding=cfg.decoding, temperature=cfg.temperature,
-                                     stop_threshold=cfg.stop_threshold)
+                                     stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate)
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
@@ -518,6 +523,7 @@ class SingleStageConfig:
     decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
     temperature: float = 1.0
     stop_threshold: float = 0.0
+    stop_gate: float = 0.0
 
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
@@ -556,7 +562,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
     rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
-                                      stop_threshold=cfg.stop_threshold, **kwargs)}
+                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate, **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
@@ -566,6 +572,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "length_buckets": cfg.length_buckets,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
+               "stop_gate": cfg.stop_gate,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
                "train_frames": data.frames(), "trajectories": len(data),

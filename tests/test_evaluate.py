@@ -73,9 +73,8 @@ def test_policy_evaluation_metrics_are_sane(backbones, tmp_path):
     assert all(e.goal_visible is None and e.goal_distance is None for e in result.episodes)  # no detector
 
 
-def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
-    """A policy with goal cues records its detector's p(visible) and distance for the goal at its last action
-    (why a false stop happened: with or without the goal in view); both survive the workers' JSON."""
+def cue_policy(stop_bias: float = 0.0):
+    """A tiny rnn with goal cues whose detector has random (but fitted) heads."""
     from dataclasses import replace
 
     from agents.goal_cues import GoalDetector
@@ -85,6 +84,43 @@ def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(bac
     g = torch.Generator().manual_seed(0)
     policy.encoder.goal_detector.load_heads({k: torch.randn(v.shape, generator=g) for k, v in GoalDetector(
         TINY_POLICY.rgb_dim, TINY_POLICY.depth_dim).state_dict().items() if k != "fitted"})
+    with torch.no_grad():
+        policy.decoder.head.bias[STOP] = stop_bias
+    return policy
+
+
+def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbones):
+    """A policy that wants to stop at once: with its detector sure the goal is in view the gate lets it stop;
+    with the detector sure it is not, the gate makes it walk to max_steps. A gate on a policy without goal
+    cues, or outside [0, 1), is one line (also from a run config, before any work)."""
+    from continual.runner import RunConfig, RunError, check_training_options
+
+    policy = cue_policy(stop_bias=30.0)
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=5, episodes_limit=2, image_size=IMAGE,
+                  progress=False, batch_envs=2, stop_gate=0.5)
+    detector = policy.encoder.goal_detector
+    with torch.no_grad():
+        detector.visible_bias.fill_(40.0)  # p(visible) ~ 1 whatever the frame
+    seen = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == 1 and e.goal_visible > 0.5 for e in seen.episodes)
+    with torch.no_grad():
+        detector.visible_bias.fill_(-40.0)  # p(visible) ~ 0
+    unseen = evaluate_policy(policy, backbones, **kwargs)
+    assert all(not e.called_stop and e.steps == 5 and e.goal_visible < 0.5 for e in unseen.episodes)
+    assert unseen.stop_gate == 0.5 and "goal detector sees the goal (p >= 0.5)" in format_table(unseen)
+    with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
+        evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
+    with pytest.raises(EvaluationError, match=r"stop gate must be in \[0, 1\)"):
+        evaluate_policy(policy, backbones, **{**kwargs, "stop_gate": 1.0})
+    with pytest.raises(RunError, match="needs a policy with goal cues"):
+        check_training_options(RunConfig(stop_gate=0.3))
+    assert "stop_gate" not in RunConfig().identity() and RunConfig(stop_gate=0.3).identity()["stop_gate"] == 0.3
+
+
+def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
+    """A policy with goal cues records its detector's p(visible) and distance for the goal at its last action
+    (why a false stop happened: with or without the goal in view); both survive the workers' JSON."""
+    policy = cue_policy()
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=4, episodes_limit=2, image_size=IMAGE,
                   progress=False, batch_envs=2)
     one = evaluate_policy(policy, backbones, **kwargs)
