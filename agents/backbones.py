@@ -276,14 +276,17 @@ class BackbonePretrainObjective(nn.Module):
         dist = F.smooth_l1_loss(pred[valid], distance[valid]) if valid.any() else pred.sum() * 0.0
         band_logits = self.bands(joint).view(-1, self.num_categories, self.columns)
         bands = F.binary_cross_entropy_with_logits(band_logits, columns.float())
-        zr = F.normalize(self.rgb_proj(rgb_feat), dim=-1)
-        zd = F.normalize(self.depth_proj(depth_feat), dim=-1)
-        logits = zr @ zd.T / self.temperature
-        target = torch.arange(len(zr), device=zr.device)
-        nce = 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
-        loss = bce + self.distance_weight * dist + self.columns_weight * bands + self.contrastive_weight * nce
-        return loss, {"loss": loss.item(), "visible_bce": bce.item(), "distance": dist.item(),
-                      "columns_bce": bands.item(), "nce": nce.item()}
+        loss = bce + self.distance_weight * dist + self.columns_weight * bands
+        logs = {"visible_bce": bce.item(), "distance": dist.item(), "columns_bce": bands.item()}
+        if self.contrastive_weight > 0:  # off for the goal detector's fit (frozen features: nothing to align)
+            zr = F.normalize(self.rgb_proj(rgb_feat), dim=-1)
+            zd = F.normalize(self.depth_proj(depth_feat), dim=-1)
+            logits = zr @ zd.T / self.temperature
+            target = torch.arange(len(zr), device=zr.device)
+            nce = 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
+            loss = loss + self.contrastive_weight * nce
+            logs["nce"] = nce.item()
+        return loss, {"loss": loss.item(), **logs}
 
 
 FRAME_KEYS = ("rgb", "depth", "visible", "distance", "columns")
