@@ -26,15 +26,18 @@ def script_args(name: str):
 def test_training_scripts_share_the_policy_demo_and_decoding_flags(name):
     args = tyro.cli(script_args(name), args=["--goal-cues", "--progress-loss", "0.5", "--demo-expert", "search",
                                              "--length-buckets", "8", "--decoding", "sample", "--temperature",
-                                             "0.7", "--stop-threshold", "0.3", "--backbones", "elsewhere"])
+                                             "0.7", "--stop-threshold", "0.3", "--stop-gate", "0.2",
+                                             "--backbones", "elsewhere"])
     assert args.policy_overrides() == {"goal_cues": True, "progress_loss": 0.5}
-    assert args.decoding_kwargs() == {"decoding": "sample", "temperature": 0.7, "stop_threshold": 0.3}
+    assert args.decoding_kwargs() == {"decoding": "sample", "temperature": 0.7, "stop_threshold": 0.3,
+                                      "stop_gate": 0.2}
     assert (args.demo_expert, args.length_buckets, args.backbones) == ("search", 8, "elsewhere")
 
 
 def test_defaults_leave_the_paper_policy_and_greedy_decoding():
     assert TrainingOptions().policy_overrides() == {}
-    assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0}
+    assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0,
+                                                   "stop_gate": 0.0}
     args = tyro.cli(script_args("evaluate_policy"), args=["--decoding", "sample"])
     assert args.decoding_kwargs()["decoding"] == "sample"
 
