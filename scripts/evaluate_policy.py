@@ -50,7 +50,7 @@ class Args(DecodingOptions):
     library: str | None = None
     """furniture library (default: the preset's)"""
     seed: int = 0
-    """seed of stochastic policies (baselines)"""
+    """seed of stochastic policies (baselines) and of --decoding sample (one generator per episode)"""
     stop_prob: float = 0.02
     """random baseline: probability of stop at each step"""
     stop_after: int | None = None
