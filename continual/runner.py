@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -26,7 +27,7 @@ from agents.registry import check_arch, make_policy
 from cnav_sapien.assets import data_root
 from cnav_sapien.constants import PAPER, constants_as_dict
 from cnav_sapien.expert import EXPERTS
-from cnav_sapien.fileio import atomic_write_bytes, file_sha256
+from cnav_sapien.fileio import atomic_write_bytes, directory_lock, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
@@ -237,6 +238,12 @@ def new_policy(arch: str, backbones, overrides: dict, detector: dict | None):
     return policy
 
 
+def feature_cache_dir(cfg: RunConfig, stage: int, backbones_id: str) -> Path:
+    """`data/features/<split>/<preset>[-<expert>]/<backbones id>/stage_<k>`: the stage's encoded demonstrations."""
+    preset_dir = cfg.preset if cfg.demo_expert == "shortest" else f"{cfg.preset}-{cfg.demo_expert}"
+    return data_root() / "features" / cfg.split / preset_dir / backbones_id / f"stage_{stage}"
+
+
 def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     """Demonstrations of `stage` (collected if missing) encoded by `backbones` (cached)."""
     from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
@@ -248,18 +255,21 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     except FileNotFoundError:
         collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
         demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
-    preset_dir = cfg.preset if cfg.demo_expert == "shortest" else f"{cfg.preset}-{cfg.demo_expert}"
-    cache_dir = data_root() / "features" / cfg.split / preset_dir / backbone_id(backbones) / f"stage_{stage}"
+    cache_dir = feature_cache_dir(cfg, stage, backbone_id(backbones))
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
-    cache = None
-    if (cache_dir / "index.json").exists():
-        cache = FeatureCache(cache_dir)
-        if cache.meta.get("source") != source:
-            cache = None
-    if cache is None:
-        build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
-                            total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
-        cache = FeatureCache(cache_dir)
+    # one encoder per backbone folder at a time: a second run (another method on the same stage) waits, then
+    # loads the cache the first one built instead of encoding the same frames again
+    with directory_lock(cache_dir.parent, on_wait=lambda: print(
+            f"waiting for another process encoding features in {cache_dir.parent}", file=sys.stderr, flush=True)):
+        cache = None
+        if (cache_dir / "index.json").exists():
+            cache = FeatureCache(cache_dir)
+            if cache.meta.get("source") != source:
+                cache = None
+        if cache is None:
+            build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
+                                total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
+            cache = FeatureCache(cache_dir)
     return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage, random_start=cfg.random_start,
                             length_buckets=cfg.length_buckets)
 

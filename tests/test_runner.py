@@ -263,3 +263,32 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     torch.save({"not": "a policy"}, moved)  # replaced in place: the run folder refuses it in one line
     with pytest.raises(RunError, match="another configuration .*first_stage_policy_sha256"):
         prepare_run_dir(_cfg(tmp_path, first_stage_policy=str(moved), max_train_steps=1), create=False)
+
+
+def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finished_run, capsys):
+    """Encoding a stage holds an flock on the backbone's feature folder: a second run needing the same stage
+    says it waits, blocks while the folder is held, then loads the finished cache (no second encoding)."""
+    import threading
+    import time
+
+    from agents.feature_cache import backbone_id
+    from cnav_sapien.fileio import directory_lock
+    from continual.runner import feature_cache_dir, load_backbones_for, stage_features
+
+    cfg, _, _ = finished_run
+    backbones = load_backbones_for(cfg)
+    cache_dir = feature_cache_dir(cfg, 1, backbone_id(backbones))
+    built = (cache_dir / "index.json").stat().st_mtime_ns
+    loaded = []
+    second = threading.Thread(target=lambda: loaded.append(stage_features(cfg, 1, backbones)))
+    with directory_lock(cache_dir.parent):
+        second.start()
+        deadline = time.time() + 30
+        while "waiting for another process encoding features" not in capsys.readouterr().err:
+            assert time.time() < deadline, "the second run did not wait for the held folder"
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert second.is_alive() and not loaded
+    second.join(timeout=60)
+    assert loaded and len(loaded[0].cache) > 0
+    assert (cache_dir / "index.json").stat().st_mtime_ns == built  # loaded, not encoded again
