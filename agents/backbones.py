@@ -40,7 +40,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from cnav_sapien.constants import NAV, NUM_CATEGORIES
-from cnav_sapien.fileio import atomic_write_bytes
+from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 
 from .clip_rn50 import (
     CLIP_RESNETS,
@@ -50,7 +50,7 @@ from .clip_rn50 import (
     clip_preprocess,
     load_clip_resnet,
 )
-from .files import atomic_torch_save, sha256_file
+from .files import atomic_torch_save
 
 BACKBONE_FORMAT = "cnav-backbones/1"
 WEIGHTS_FILE = "weights.pt"
@@ -419,7 +419,7 @@ def save_backbones(out_dir: str | Path, backbones: FrozenBackbones, *, data_seed
     weights = out_dir / WEIGHTS_FILE
     atomic_torch_save({k: v.cpu() for k, v in backbones.state_dict().items()}, weights)
     manifest = {"format": BACKBONE_FORMAT, "kind": backbones.kind, "config": backbones.config,
-                "weights": WEIGHTS_FILE, "sha256": sha256_file(weights), "data_seeds": [int(s) for s in data_seeds],
+                "weights": WEIGHTS_FILE, "sha256": file_sha256(weights), "data_seeds": [int(s) for s in data_seeds],
                 "pretrain": pretrain or {}}
     atomic_write_bytes(out_dir / MANIFEST_FILE, (json.dumps(manifest, indent=2) + "\n").encode())
     return out_dir
@@ -443,7 +443,7 @@ def check_weights_file(weights: Path, sha256: str, what: str) -> None:
     """`weights` exists and hashes to the manifest's `sha256`; one-line `BackboneError` otherwise."""
     if not weights.is_file():
         raise BackboneError(f"{what} weights {weights} not found")
-    digest = sha256_file(weights)
+    digest = file_sha256(weights)
     if digest != sha256:
         raise BackboneError(f"{what} weights {weights} sha256 {digest[:12]}... does not match the manifest's "
                             f"{sha256[:12]}... (corrupt or replaced file)")

@@ -26,14 +26,6 @@ def atomic_torch_save(obj: object, path: str | Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def state_dict_digest(state_dict: dict[str, torch.Tensor]) -> str:
     """sha256 over names, dtypes, shapes and bytes of a state dict, in key order (format-independent)."""
     h = hashlib.sha256()

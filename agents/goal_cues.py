@@ -32,7 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from cnav_sapien.constants import NUM_CATEGORIES
-from cnav_sapien.fileio import atomic_write_bytes
+from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 
 from .backbones import (
     BackboneError,
@@ -42,7 +42,7 @@ from .backbones import (
     read_json_manifest,
     read_manifest,
 )
-from .files import atomic_torch_save, sha256_file
+from .files import atomic_torch_save
 
 DETECTOR_FORMAT = "cnav-goal-detector/1"
 DETECTOR_WEIGHTS = "goal_detector.pt"
@@ -194,7 +194,7 @@ def save_goal_detector(backbones_dir: str | Path, detector: GoalDetector, *, dat
     backbone_manifest = read_manifest(backbones_dir)
     weights = backbones_dir / DETECTOR_WEIGHTS
     atomic_torch_save(_heads_state(detector), weights)
-    manifest = {"format": DETECTOR_FORMAT, "weights": DETECTOR_WEIGHTS, "sha256": sha256_file(weights),
+    manifest = {"format": DETECTOR_FORMAT, "weights": DETECTOR_WEIGHTS, "sha256": file_sha256(weights),
                 "backbones_sha256": backbone_manifest["sha256"], "columns": detector.columns,
                 "data_seeds": [int(s) for s in data_seeds], "fit": fit or {}}
     atomic_write_bytes(backbones_dir / DETECTOR_MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())

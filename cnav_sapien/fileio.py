@@ -9,7 +9,8 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
-from collections.abc import Callable, Iterator
+import sys
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -47,8 +48,9 @@ def replace_directory(staging: Path, directory: Path) -> Path:
     return directory
 
 
-def file_sha256(path: str | Path, length: int = 16) -> str:
-    """The first `length` hex digits of the file's sha256, read in 1 MiB pieces (checkpoints are MBs)."""
+def file_sha256(path: str | Path, length: int | None = None) -> str:
+    """The file's sha256 in hex (its first `length` digits when given), read in 1 MiB pieces: weights and
+    checkpoints are MBs, furniture archives more."""
     h = hashlib.sha256()
     with Path(path).open("rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -57,18 +59,18 @@ def file_sha256(path: str | Path, length: int = 16) -> str:
 
 
 @contextmanager
-def directory_lock(directory: str | Path, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+def directory_lock(directory: str | Path, waiting: str | None = None) -> Iterator[None]:
     """An exclusive `flock` on `<directory>/.lock` for the `with` block, so parallel processes writing the same
     folder take turns. The kernel drops the lock when its holder dies (even on kill -9), so a crash never
-    leaves a stale lock. `on_wait` is called once when another process holds it (to say why we block)."""
+    leaves a stale lock. `waiting` is printed to stderr once when another process holds it (why we block)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     with (directory / ".lock").open("w") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            if on_wait is not None:
-                on_wait()
+            if waiting:
+                print(waiting, file=sys.stderr, flush=True)
             fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield

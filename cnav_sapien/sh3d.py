@@ -868,7 +868,7 @@ def ensure_converted(
             st = path.stat()
             old = old_sources.get(zip_name, {})
             same = old.get("size") == st.st_size and old.get("mtime_ns") == st.st_mtime_ns
-            sha = old["sha256"] if same and "sha256" in old else file_sha256(path)
+            sha = old["sha256"] if same and "sha256" in old else file_sha256(path, 16)
             sources[zip_name] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": sha}
 
         records: dict[str, dict] = dict(index.get("models", {}))

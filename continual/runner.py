@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -108,7 +107,7 @@ class RunConfig:
         path = d.pop("first_stage_policy")  # likewise when None; a given checkpoint changes every result
         if path is not None:
             # its content, not its path: a moved checkpoint still resumes, one replaced in place does not
-            d["first_stage_policy_sha256"] = file_sha256(path) if Path(path).is_file() else None
+            d["first_stage_policy_sha256"] = file_sha256(path, 16) if Path(path).is_file() else None
         return d
 
 
@@ -259,8 +258,8 @@ def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
     # one encoder per backbone folder at a time: a second run (another method on the same stage) waits, then
     # loads the cache the first one built instead of encoding the same frames again
-    with directory_lock(cache_dir.parent, on_wait=lambda: print(
-            f"waiting for another process encoding features in {cache_dir.parent}", file=sys.stderr, flush=True)):
+    folder = cache_dir.parent
+    with directory_lock(folder, waiting=f"waiting for another process encoding features in {folder}"):
         cache = None
         if (cache_dir / "index.json").exists():
             cache = FeatureCache(cache_dir)

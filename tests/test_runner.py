@@ -236,7 +236,7 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
     start_cfg = _cfg(tmp_path, first_stage_policy=str(checkpoint), max_train_steps=1)
     assert start_cfg.name().endswith("__s1policy")
-    assert start_cfg.identity()["first_stage_policy_sha256"] == file_sha256(checkpoint)
+    assert start_cfg.identity()["first_stage_policy_sha256"] == file_sha256(checkpoint, 16)
     moved = tmp_path / "moved.pt"
     shutil.copy(checkpoint, moved)  # the identity is the checkpoint's content: a copy elsewhere is the same run
     assert _cfg(tmp_path, first_stage_policy=str(moved), max_train_steps=1).identity() == start_cfg.identity()

@@ -22,7 +22,6 @@ import hashlib
 import importlib.metadata
 import json
 import os
-import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -288,8 +287,7 @@ def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4),
     check_preset_dir(directory)
     # one collector per folder at a time: a second run (e.g. another method's stage runner) waits, then finds
     # the stages complete and skips them, instead of both writing chunks under the same names
-    with directory_lock(directory, on_wait=lambda: print(
-            f"waiting for another process collecting demonstrations in {directory}", file=sys.stderr, flush=True)):
+    with directory_lock(directory, waiting=f"waiting for another process collecting demonstrations in {directory}"):
         return _collect_stages(split, preset, stages, root, workers=workers, seed=seed, noise=noise, library=library,
                                image_size=image_size, chunk_frames=chunk_frames, frames_per_batch=frames_per_batch,
                                progress=progress, stop_after_chunks=stop_after_chunks, write_stats=write_stats,
