@@ -332,21 +332,20 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             continue
         t0 = time.perf_counter()
         done = {"stage": stage, "index": k + 1}
-        if k == 0 and first_policy is not None:
-            # stage 1 is the given checkpoint: the strategy's hooks run on it (buffers, memories), no training
+        given = k == 0 and first_policy is not None
+        if given:  # stage 1 is the given checkpoint: the strategy's hooks run on it (buffers, memories), no training
             policy = first_policy
-            strategy.before_stage(k, policy, data)
-            strategy.after_stage(k, policy, data)
-            log = {"steps": 0, "final": {}, "history": []}
             done["first_stage_policy"] = cfg.first_stage_policy
+        strategy.before_stage(k, policy, data)
+        if given:
+            log = {"steps": 0, "final": {}, "history": []}
         else:
-            strategy.before_stage(k, policy, data)
             batch_size = cfg.batch_size or preset.batch_size
             steps = _train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
             lr = _learning_rate(cfg)
             log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
                            lr=lr, extra_loss=strategy.extra_loss, progress=progress)
-            strategy.after_stage(k, policy, data)
+        strategy.after_stage(k, policy, data)
         train_seconds = time.perf_counter() - t0
         policy.eval()
         evaluation = evaluate_policy(policy, backbones, split=cfg.split, preset=cfg.preset, categories=seen,

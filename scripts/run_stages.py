@@ -55,7 +55,8 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
     first_stage_policy: str | None = None
     """a policy checkpoint (e.g. a DAgger round's policy.pt) that stands in for stage 1: evaluated, the
     method's stage-1 hooks run on it, no training; it must match the run's arch, policy options (e.g.
-    --goal-cues) and backbones; its path is part of the run's identity and name (suffix __s1policy)"""
+    --goal-cues) and backbones; its sha256 is part of the run's identity, its name gets the
+    suffix __s1policy"""
 
 
 def main(args: Args) -> None:
