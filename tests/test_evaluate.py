@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from tiny_models import TINY_POLICY, tiny_backbone_config
+from tiny_models import TINY_POLICY, random_heads, tiny_backbone_config
 
 from agents.backbones import save_backbones, small_backbones
 from agents.bc import load_policy, save_policy
@@ -77,13 +77,9 @@ def cue_policy(stop_bias: float = 0.0):
     """A tiny rnn with goal cues whose detector has random (but fitted) heads."""
     from dataclasses import replace
 
-    from agents.goal_cues import GoalDetector
-
     torch.manual_seed(1)
     policy = make_policy("rnn", replace(TINY_POLICY, goal_cues=True))
-    g = torch.Generator().manual_seed(0)
-    policy.encoder.goal_detector.load_heads({k: torch.randn(v.shape, generator=g) for k, v in GoalDetector(
-        TINY_POLICY.rgb_dim, TINY_POLICY.depth_dim).state_dict().items() if k != "fitted"})
+    policy.encoder.goal_detector.load_heads(random_heads(TINY_POLICY.rgb_dim, TINY_POLICY.depth_dim))
     with torch.no_grad():
         policy.decoder.head.bias[STOP] = stop_bias
     return policy

@@ -8,6 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from test_agents_backbones import SMALL  # the tests' small backbone shape
+from tiny_models import random_heads
 
 from agents.backbones import BackboneError, FrozenBackbones, save_backbones, small_backbones
 from agents.bc import load_policy, save_policy
@@ -27,12 +28,6 @@ from agents.synthetic import random_batch
 from cnav_sapien.constants import NUM_CATEGORIES
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def random_heads(rgb_dim: int, depth_dim: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    shapes = GoalDetector(rgb_dim, depth_dim).state_dict()
-    return {k: torch.randn(v.shape, generator=g) for k, v in shapes.items() if k != "fitted"}
 
 
 class MeanColour(torch.nn.Module):
