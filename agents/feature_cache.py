@@ -38,10 +38,15 @@ class FeatureCacheError(ValueError):
 
 
 def backbone_id(backbones: FrozenBackbones) -> str:
-    """A short id of the backbones' weights (sha256 of the state dict)."""
+    """A short id of the backbones: sha256 of their layout (`config`) and state dict.
+
+    Why the layout too: EfficientNet backbones that differ only in layer or pooling share their weights but
+    give features of other sizes and meanings; keyed on the weights alone they would share a feature cache.
+    """
     import hashlib
 
     h = hashlib.sha256()
+    h.update(json.dumps(backbones.config, sort_keys=True, default=str).encode())
     for k, v in sorted(backbones.state_dict().items()):
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())

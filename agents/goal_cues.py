@@ -39,6 +39,7 @@ from .backbones import (
     BackbonePretrainObjective,
     FrozenBackbones,
     check_weights_file,
+    manifest_identity,
     read_json_manifest,
     read_manifest,
 )
@@ -195,7 +196,7 @@ def save_goal_detector(backbones_dir: str | Path, detector: GoalDetector, *, dat
     weights = backbones_dir / DETECTOR_WEIGHTS
     atomic_torch_save(_heads_state(detector), weights)
     manifest = {"format": DETECTOR_FORMAT, "weights": DETECTOR_WEIGHTS, "sha256": file_sha256(weights),
-                "backbones_sha256": backbone_manifest["sha256"], "columns": detector.columns,
+                "backbones_sha256": manifest_identity(backbone_manifest), "columns": detector.columns,
                 "data_seeds": [int(s) for s in data_seeds], "fit": fit or {}}
     atomic_write_bytes(backbones_dir / DETECTOR_MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
     return backbones_dir
@@ -210,9 +211,9 @@ def load_goal_detector(backbones_dir: str | Path) -> dict[str, torch.Tensor]:
         raise BackboneError(f"no goal detector in {backbones_dir} (fit one: python scripts/fit_goal_detector.py "
                             f"--backbones {backbones_dir})")
     manifest = read_json_manifest(path, DETECTOR_FORMAT, "goal detector")
-    backbones_sha = read_manifest(backbones_dir)["sha256"]
+    backbones_sha = manifest_identity(read_manifest(backbones_dir))
     if manifest.get("backbones_sha256") != backbones_sha:
-        raise BackboneError(f"goal detector in {backbones_dir} was fitted to other backbone weights "
+        raise BackboneError(f"goal detector in {backbones_dir} was fitted to other backbone weights or layout "
                             f"({str(manifest.get('backbones_sha256'))[:12]}..., these are {backbones_sha[:12]}...); "
                             "refit it with scripts/fit_goal_detector.py")
     weights = backbones_dir / manifest["weights"]

@@ -18,7 +18,11 @@ from cnav_sapien.assets import repo_root
 
 from .backbones import FRAME_KEYS, FrozenBackbones, SmallBackboneConfig, load_backbones, pretrain_backbones
 
-DEFAULT_BACKBONES_DIR = repo_root() / "assets" / "backbones"
+SMALL_BACKBONES_DIR = repo_root() / "assets" / "backbones"
+"""the project's small CNNs (RGB and depth), pretrained on rendered frames"""
+EFFICIENTNET_BACKBONES_DIR = repo_root() / "assets" / "backbones_efficientnet"
+"""ImageNet EfficientNet-Lite0 for RGB (weights from its PyPI package) with the small depth CNN"""
+DEFAULT_BACKBONES_DIR = SMALL_BACKBONES_DIR
 
 
 class FrameDataset(Dataset):
@@ -137,6 +141,23 @@ def build_goal_detector(backbones_dir: Path = DEFAULT_BACKBONES_DIR, *, preset: 
     if save:
         save_goal_detector(backbones_dir, detector, data_seeds=seeds, fit=summary)
     return summary
+
+
+def build_efficientnet_backbones(out_dir: Path = EFFICIENTNET_BACKBONES_DIR, *, layer: int = 15,
+                                 pool_grid: tuple[int, int] = (1, 1), image_size: int = 128,
+                                 depth_from: Path = SMALL_BACKBONES_DIR) -> dict:
+    """Write a backbones folder: EfficientNet-Lite0's map after `layer` blocks pooled to `pool_grid` for RGB,
+    the pretrained small depth CNN of `depth_from` for depth (nothing is trained). Returns its manifest."""
+    import json
+
+    from .backbones import EfficientNetConfig, efficientnet_backbones, read_manifest, save_backbones
+
+    depth = load_backbones(depth_from).depth
+    config = EfficientNetConfig(layer=layer, pool_grid=tuple(pool_grid), image_size=image_size)
+    source = read_manifest(depth_from)
+    save_backbones(out_dir, efficientnet_backbones(depth, config), data_seeds=source.get("data_seeds", ()),
+                   pretrain={"depth_from": str(Path(depth_from).name), "depth_sha256": source["sha256"]})
+    return json.loads((Path(out_dir) / "manifest.json").read_text())
 
 
 def default_backbones(device: str | torch.device = "cpu") -> FrozenBackbones:

@@ -163,12 +163,53 @@ def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split:
 ROOM_VIEW_TYPES = ("bedroom", "bathroom", "kitchen", "living_room")
 
 
+def _standing_point(house: House, target, distance_m: float, within=None) -> tuple[float, float] | None:
+    """The navigable cell (optionally inside the box `within` = (x0, y0, x1, y1)) whose distance to `target`'s
+    centre is closest to `distance_m`, or None."""
+    grid = house.geo.grid
+    cells = np.argwhere(grid.navigable)
+    xy = np.stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell, grid.y0 + (cells[:, 0] + 0.5) * grid.cell], 1)
+    if within is not None:
+        x0, y0, x1, y1 = within
+        xy = xy[(xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)]
+    if not len(xy):
+        return None
+    far = np.hypot(xy[:, 0] - target.x, xy[:, 1] - target.y)
+    x, y = xy[int(np.argmin(np.abs(far - distance_m)))]
+    return float(x), float(y)
+
+
+def _facing_episode(house: House, target, x: float, y: float, episode_id: str, split: str,
+                    house_range: str) -> Episode:
+    yaw = math.atan2(target.y - y, target.x - x)
+    d0 = house.geo.distance(target.category, x, y)
+    return Episode(episode_id, house.spec.seed, x, y, yaw, target.category, float(d0 if math.isfinite(d0) else 0.0),
+                   split, 1, house_range)
+
+
+def object_view_episodes(house: House, categories: tuple[str, ...], split: str, house_range: str,
+                         distance_m: float = 1.8) -> list[Episode]:
+    """One ad-hoc episode per goal object of `categories`: standing about `distance_m` from its centre (in its
+    room), facing it; close-ups for checking what a backbone makes of the furniture (the view may still be
+    blocked: check visibility in the frame)."""
+    episodes = []
+    for obj in house.spec.objects:
+        if obj.category not in categories or not obj.is_goal_candidate:
+            continue
+        room = next((r for r in house.spec.rooms if r.room_id == obj.room_id), None)
+        box = None if room is None else (room.x0, room.y0, room.x1, room.y1)
+        point = _standing_point(house, obj, distance_m, box)
+        if point is not None:
+            episodes.append(_facing_episode(house, obj, *point, f"object-{obj.category}-{len(episodes)}", split,
+                                            house_range))
+    return episodes
+
+
 def room_view_episodes(house: House, split: str, house_range: str,
                        room_types: tuple[str, ...] = ROOM_VIEW_TYPES) -> list[Episode]:
     """One ad-hoc episode per room type: standing in the room about 2.6 m from its largest goal object,
     facing it."""
-    grid, spec = house.geo.grid, house.spec
-    cells = np.argwhere(grid.navigable)
+    spec = house.spec
     episodes = []
     for room_type in room_types:
         room = next((r for r in spec.rooms if r.room_type == room_type), None)
@@ -178,15 +219,47 @@ def room_view_episodes(house: House, split: str, house_range: str,
         if not objects:
             continue
         target = max(objects, key=lambda o: o.size[0] * o.size[1])
-        xy = np.stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell, grid.y0 + (cells[:, 0] + 0.5) * grid.cell], 1)
-        inside = (xy[:, 0] > room.x0) & (xy[:, 0] < room.x1) & (xy[:, 1] > room.y0) & (xy[:, 1] < room.y1)
-        if not inside.any():
-            continue
-        cand = xy[inside]
-        far = np.hypot(cand[:, 0] - target.x, cand[:, 1] - target.y)
-        x, y = cand[int(np.argmin(np.abs(far - 2.6)))]
-        yaw = math.atan2(target.y - y, target.x - x)
-        d0 = house.geo.distance(target.category, float(x), float(y))
-        episodes.append(Episode(f"room-{room_type}", spec.seed, float(x), float(y), yaw, target.category,
-                                float(d0 if math.isfinite(d0) else 0.0), split, 1, house_range))
+        point = _standing_point(house, target, 2.6, (room.x0, room.y0, room.x1, room.y1))
+        if point is not None:
+            episodes.append(_facing_episode(house, target, *point, f"room-{room_type}", split, house_range))
     return episodes
+
+
+def render_object_views(preset: str, house_range: str, categories: tuple[str, ...], *, houses: int | None = None,
+                        distance_m: float = 1.8, min_share: float = 0.05, split: str = "hm3d",
+                        library: str | None = None) -> tuple[np.ndarray, list[str]]:
+    """Close-ups of every goal object of `categories` in the first `houses` houses of `house_range` (all the
+    preset's by default): rgb uint8 [N, H, W, 3] and each frame's category. Views where the object covers
+    less than `min_share` of the image (blocked by a wall or another object) are dropped."""
+    import gymnasium as gym
+
+    from .episodes import house_seeds, save_episodes
+    from .presets import get_preset
+    from .scenes.cache import load_house
+
+    p = get_preset(preset)
+    library = library or p.library
+    episodes = []
+    for seed in house_seeds(p, house_range)[:houses]:
+        episodes += object_view_episodes(load_house(seed, p.house, library), categories, split, house_range,
+                                         distance_m)
+    if not episodes:
+        return np.zeros((0, p.image_size, p.image_size, 3), np.uint8), []
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "views.json"
+        save_episodes(path, episodes)
+        env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+                       episodes_path=str(path), library=library)
+        base = env.unwrapped
+        frames, names = [], []
+        for i, episode in enumerate(episodes):
+            obs, _ = env.reset(options={"episode_index": i})
+            min_pixels = int(min_share * obs["rgb"].shape[1] * obs["rgb"].shape[2])
+            seen = base.visible_object_columns(min_pixels)
+            if any(base.house.spec.objects[o].category == episode.goal_category for o in seen):
+                frames.append(obs["rgb"][0].numpy().copy())
+                names.append(episode.goal_category)
+        env.close()
+    return (np.stack(frames) if frames else np.zeros((0, p.image_size, p.image_size, 3), np.uint8)), names

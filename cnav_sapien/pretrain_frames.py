@@ -22,9 +22,11 @@ from .episodes import Episode, generate_episodes, save_episodes
 from .presets import get_preset
 
 
-def pretrain_episodes(preset: str, per_category: int, seed: int = 0, houses: int | None = None) -> list[Episode]:
+def pretrain_episodes(preset: str, per_category: int, seed: int = 0, houses: int | None = None,
+                      house_range: str = "pretrain") -> list[Episode]:
     """Episodes toward every category present in the preset's pretraining houses (`houses`: that many
-    instead of the preset's `pretrain_houses`)."""
+    instead of the preset's `pretrain_houses`), or in the houses of another `house_range` (the backbone probe
+    labels frames of "val" and "eval" houses the same way)."""
     from dataclasses import replace
 
     p = get_preset(preset)
@@ -33,34 +35,37 @@ def pretrain_episodes(preset: str, per_category: int, seed: int = 0, houses: int
             raise ValueError(f"houses must be >= 1 (got {houses})")
         p = replace(p, pretrain_houses=int(houses))
     episodes = [e for stage in range(1, 5)
-                for e in generate_episodes("mp3d", stage, "pretrain", p, per_category, seed=seed, library=p.library,
+                for e in generate_episodes("mp3d", stage, house_range, p, per_category, seed=seed, library=p.library,
                                            skip_missing=True)]
     return sorted(episodes, key=lambda e: (e.house_seed, e.episode_id))
 
 
 def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None = None, every: int = 2,
                            noise: float = 0.3, seed: int = 0, min_pixels: int = 80, columns: int = 4,
-                           houses: int | None = None, recolor: float = 0.0) -> dict[str, torch.Tensor]:
+                           houses: int | None = None, recolor: float = 0.0, house_range: str = "pretrain",
+                           progress: bool = True) -> dict[str, torch.Tensor]:
     """`frames` labelled frames: {"rgb" uint8 [N,H,W,3], "depth" float16 [N,H,W,1], "visible" bool [N,21],
     "distance" float32 [N,21] (NaN where not visible), "columns" bool [N,21,columns], "house_seed" int64 [N],
     "recolor" float32 [N] (the houses' `recolor_objects` probability: objects with random part colours)}.
     A category appears in a band when at least `min_pixels / columns` of its pixels lie there. Episodes (sorted
     by house, so houses are built once per pass) number about `frames / 15` unless `per_category` is given, so
-    the frames come from every pretraining house."""
+    the frames come from every pretraining house. `house_range`: render in those houses instead (e.g. "val",
+    "eval" for `agents.probe`)."""
     from .assets import data_root
 
     p = get_preset(preset)
     if per_category is None:
         per_category = max(3, round(frames / (NUM_CATEGORIES * 20)))
-    episodes = pretrain_episodes(preset, per_category, seed, houses)
-    path = data_root() / "pretrain" / f"{preset}_episodes.json"
+    episodes = pretrain_episodes(preset, per_category, seed, houses, house_range)
+    name = f"{preset}_episodes.json" if house_range == "pretrain" else f"{preset}_{house_range}_episodes.json"
+    path = data_root() / "pretrain" / name
     save_episodes(path, episodes)
-    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="pretrain", episodes_path=str(path),
+    env = gym.make("CNavObjectNav-v1", preset=preset, house_range=house_range, episodes_path=str(path),
                    expert_observation=True, library=p.library, recolor_objects=recolor)
     base = env.unwrapped
     rng = np.random.default_rng(seed)
     out = {k: [] for k in ("rgb", "depth", "visible", "distance", "columns", "house_seed")}
-    bar = tqdm(total=frames, desc="pretrain frames")
+    bar = tqdm(total=frames, desc=f"{house_range} frames", disable=not progress)
     index = 0
     while len(out["rgb"]) < frames:
         obs, _ = env.reset(options={"episode_index": index % len(episodes)})

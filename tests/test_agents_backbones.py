@@ -210,7 +210,7 @@ def test_open_clip_errors(tmp_path):
 def test_save_refuses_open_clip_kind(tmp_path):
     bb = small_backbones(SMALL)
     bb.kind = "open_clip"
-    with pytest.raises(BackboneError, match="only small backbones are saved"):
+    with pytest.raises(BackboneError, match="only small and efficientnet_lite0 backbones are saved"):
         save_backbones(tmp_path, bb)
 
 
@@ -247,3 +247,56 @@ def test_manifest_without_layout_fields_is_the_first_layout():
     bb = small_backbones(config)
     rgb_feat, depth_feat = bb.encode_frames(torch.zeros(1, 32, 32, 3, dtype=torch.uint8), torch.ones(1, 32, 32, 1))
     assert rgb_feat.shape == (1, 16) and depth_feat.shape == (1, 8)
+
+
+def _efficientnet(depth_config: SmallBackboneConfig = SMALL, **rgb):
+    from agents.backbones import EfficientNetConfig, SmallDepthNet, efficientnet_backbones
+
+    torch.manual_seed(0)
+    return efficientnet_backbones(SmallDepthNet(depth_config), EfficientNetConfig(image_size=64, **rgb))
+
+
+def test_efficientnet_backbones_encode_and_round_trip(tmp_path):
+    from agents.feature_cache import backbone_id
+
+    bb = _efficientnet(pool_grid=(2, 2))
+    rgb = torch.randint(0, 255, (3, 48, 48, 3), dtype=torch.uint8)
+    depth = torch.rand(3, 48, 48, 1) * 5
+    r, d = bb.encode_frames(rgb, depth)
+    assert r.shape == (3, 192 * 4) and d.shape == (3, SMALL.depth_dim)
+    save_backbones(tmp_path / "eff", bb)
+    manifest = json.loads((tmp_path / "eff" / "manifest.json").read_text())
+    assert manifest["kind"] == "efficientnet_lite0" and manifest["rgb_weights_sha256"]
+    # only the depth CNN is stored: the RGB weights are the package's file
+    assert all(not k.startswith("rgb") for k in torch.load(tmp_path / "eff" / "weights.pt", weights_only=True))
+    loaded = load_backbones(tmp_path / "eff")
+    assert backbone_id(loaded) == backbone_id(bb)
+    torch.testing.assert_close(loaded.encode_frames(rgb, depth)[0], r)
+
+
+def test_efficientnet_layouts_have_their_own_ids_and_identities(tmp_path):
+    """Same weights, another layer or pooling: other features, so another cache key and detector identity."""
+    from agents.backbones import manifest_identity, read_manifest
+    from agents.feature_cache import backbone_id
+
+    a, b, c = _efficientnet(), _efficientnet(pool_grid=(2, 2)), _efficientnet(layer=13)
+    assert len({backbone_id(a), backbone_id(b), backbone_id(c)}) == 3
+    identities = set()
+    for i, bb in enumerate((a, b, c)):
+        save_backbones(tmp_path / str(i), bb)
+        identities.add(manifest_identity(read_manifest(tmp_path / str(i))))
+    assert len(identities) == 3
+
+
+def test_efficientnet_folder_with_other_rgb_weights_is_refused(tmp_path):
+    save_backbones(tmp_path, _efficientnet())
+    path = tmp_path / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["rgb_weights_sha256"] = "0" * 64
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(BackboneError, match="not those .* was made with"):
+        load_backbones(tmp_path)
+    manifest["kind"] = "resnet"
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(BackboneError, match="unknown kind 'resnet'"):
+        load_backbones(tmp_path)

@@ -175,3 +175,17 @@ def test_runs_ask_for_the_detector_before_any_work(tmp_path):
     with pytest.raises(BackboneError, match="no goal detector"):
         goal_detector_for(cfg)
     assert goal_detector_for(SingleStageConfig(arch="rnn", backbones=str(tmp_path))) is None
+
+
+def test_detector_of_one_efficientnet_layout_is_refused_by_another(tmp_path):
+    """Same weights (package RGB, same depth CNN), another pooling: the detector's identity no longer fits."""
+    from test_agents_backbones import _efficientnet
+
+    bb = _efficientnet()
+    save_backbones(tmp_path, bb)
+    heads = random_heads(bb.rgb_dim, bb.depth_dim)
+    save_goal_detector(tmp_path, GoalDetector(bb.rgb_dim, bb.depth_dim).load_heads(heads))
+    assert set(load_goal_detector(tmp_path)) == set(heads)
+    save_backbones(tmp_path, _efficientnet(pool_grid=(2, 2)))
+    with pytest.raises(BackboneError, match="fitted to other backbone weights"):
+        load_goal_detector(tmp_path)

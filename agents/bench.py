@@ -1,0 +1,72 @@
+"""Encoder speed next to the renderer's: frames/s of a frozen backbone vs raw SAPIEN frames/s, one process.
+
+Why in one process and interleaved: the machine is shared and lavapipe's speed depends on the scene, so the
+ratio encoder / render (target >= 0.6 on one thread for the default backbone) is what carries between runs;
+each is the median of `repeats` interleaved timings.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+
+def encode_rate(backbones, rgb: torch.Tensor, depth: torch.Tensor, *, repeats: int = 3) -> float:
+    """Median frames/s of `backbones.encode_frames` on the batch (after one warm-up pass)."""
+    backbones.encode_frames(rgb[:8], depth[:8])
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        backbones.encode_frames(rgb, depth)
+        rates.append(len(rgb) / (time.perf_counter() - t))
+    return float(np.median(rates))
+
+
+def channels_first(backbones):
+    """A copy of EfficientNet backbones running channels-first (what `EfficientNetRGB` avoids by default), or
+    None for other kinds."""
+    import copy
+
+    if not hasattr(backbones.rgb, "use_memory_format"):
+        return None
+    other = copy.deepcopy(backbones)
+    other.rgb.use_memory_format(torch.contiguous_format)
+    return other
+
+
+def bench_encoders(named_backbones: dict, *, frames: int = 128, threads: tuple[int, ...] = (1, 2),
+                   repeats: int = 3, preset: str = "tiny") -> dict:
+    """Render `frames` frames of an eval house (random walk), time the raw render loop, then every backbone's
+    encode rate at each torch thread count; returns {"raw_render_per_s", "<name>": {"threads_<n>": fps,
+    "ratio_1_thread": fps / raw}, ...}."""
+    import gymnasium as gym
+
+    import cnav_sapien  # noqa: F401  (registers the env)
+    from cnav_sapien.bench import raw_render_rate
+
+    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1])
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    rgb, depth = [], []
+    while len(rgb) < frames:
+        obs, _, term, trunc, _ = env.step(int(rng.integers(1, 6)))
+        rgb.append(obs["rgb"][0].clone())
+        depth.append(obs["depth"][0].clone())
+        if bool(term) or bool(trunc):
+            obs, _ = env.reset()
+    rgb, depth = torch.stack(rgb), torch.stack(depth).float()
+    raw = float(np.median([raw_render_rate(env, 50) for _ in range(repeats)]))
+    env.close()
+    before = torch.get_num_threads()
+    out: dict = {"raw_render_per_s": round(raw, 1), "frames": frames, "image_size": list(rgb.shape[1:3])}
+    for name, backbones in named_backbones.items():
+        entry = {}
+        for n in threads:
+            torch.set_num_threads(n)
+            entry[f"threads_{n}"] = round(encode_rate(backbones, rgb, depth, repeats=repeats), 1)
+        torch.set_num_threads(before)
+        entry["ratio_1_thread"] = round(entry.get("threads_1", float("nan")) / raw, 3)
+        out[name] = entry
+    return out

@@ -1,0 +1,161 @@
+"""A linear probe of frozen RGB backbones: can a linear head tell, per category, that an instance is in view?
+
+Why: the policy is only as good at finding goals as its frozen features are at showing them, and closed-loop SR
+is too noisy and too slow to compare backbones, layers and poolings one by one. The probe asks one question per
+category, "is an instance of it visible within `PROBE_RANGE_M`?", of frames rendered in two sets of unseen
+houses: it is *fitted* on frames of "val" houses (furnished with the train furniture models) and *scored* on
+frames of "eval" houses (furniture models never seen in training), so a backbone gets credit only for what
+carries over to new models and new houses, which is what the benchmark measures. Score: ROC AUC per category
+(scikit-learn's logistic regression on standardised features), and their mean.
+
+`probe_backbones(...)` renders (or reads from a cache) the two frame sets, encodes them with every candidate,
+and returns `{"<backbone>": {"mean_auroc", "per_category", "frames": {"fit", "test"}, "dim"}}`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from cnav_sapien.constants import CATEGORIES
+
+PROBE_RANGE_M = 4.0
+"""a category counts as in view when an instance is visible (segmentation) no farther than this"""
+MIN_POSITIVES = 10
+"""a category is probed only with at least this many positive and negative frames in both sets"""
+FRAME_KEYS = ("rgb", "depth", "visible", "distance", "house_seed")
+
+
+def probe_labels(frames: Mapping[str, torch.Tensor]) -> np.ndarray:
+    """bool [N, categories]: visible and no farther than `PROBE_RANGE_M`."""
+    distance = frames["distance"].numpy()
+    return frames["visible"].numpy() & (np.nan_to_num(distance, nan=math.inf) <= PROBE_RANGE_M)
+
+
+def load_or_render_probe_frames(preset: str, house_range: str, frames: int, cache: Path, *, seed: int = 0
+                                ) -> dict[str, torch.Tensor]:
+    """`frames` labelled frames of the preset's `house_range` houses (`cnav_sapien.pretrain_frames`), cached
+    at `cache`; a cache of another preset, range or size is re-rendered."""
+    from cnav_sapien.pretrain_frames import render_pretrain_frames
+
+    meta = {"preset": preset, "house_range": house_range, "frames": frames, "seed": seed}
+    if cache.is_file():
+        data = torch.load(cache, map_location="cpu", weights_only=True)
+        if data.get("meta") == meta:
+            return data["frames"]
+    data = render_pretrain_frames(preset, frames, seed=seed, house_range=house_range)
+    data = {k: data[k] for k in FRAME_KEYS}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    torch.save({"meta": meta, "frames": data}, tmp)
+    tmp.replace(cache)
+    return data
+
+
+def auroc_per_category(fit_x: np.ndarray, fit_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray, *,
+                       seed: int = 0) -> dict[str, float]:
+    """Per category with enough positives and negatives in both sets: a logistic regression on standardised
+    features fitted on (fit_x, fit_y[:, c]), its ROC AUC on (test_x, test_y[:, c])."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.metrics import roc_auc_score
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    out = {}
+    for c, name in enumerate(CATEGORIES):
+        if min(fit_y[:, c].sum(), (~fit_y[:, c]).sum(), test_y[:, c].sum(), (~test_y[:, c]).sum()) < MIN_POSITIVES:
+            continue
+        model = make_pipeline(StandardScaler(), LogisticRegression(C=0.1, max_iter=2000, random_state=seed))
+        model.fit(fit_x, fit_y[:, c])
+        out[name] = round(float(roc_auc_score(test_y[:, c], model.decision_function(test_x))), 4)
+    return out
+
+
+Encoder = Callable[[torch.Tensor, torch.Tensor], dict[str, torch.Tensor]]
+"""(rgb uint8 [n,H,W,3], depth [n,H,W,1]) -> {backbone name: features [n, D]} for one batch of frames"""
+
+
+def encode_all(encoder: Encoder, frames: Mapping[str, torch.Tensor], batch_size: int = 128,
+               desc: str = "encode") -> dict[str, np.ndarray]:
+    parts: dict[str, list[torch.Tensor]] = {}
+    with torch.inference_mode():
+        for i in tqdm(range(0, len(frames["rgb"]), batch_size), desc=desc):
+            out = encoder(frames["rgb"][i:i + batch_size], frames["depth"][i:i + batch_size].float())
+            for k, v in out.items():
+                parts.setdefault(k, []).append(v.float())
+    return {k: torch.cat(v).numpy() for k, v in parts.items()}
+
+
+def small_cnn_encoder(backbones) -> Encoder:
+    """The shipped small CNN's RGB feature, and RGB + depth together (what the goal detector reads)."""
+    def encode(rgb, depth):
+        r, d = backbones.encode_frames(rgb, depth)
+        return {"small_cnn": r, "small_cnn_rgbd": torch.cat([r, d], -1)}
+    return encode
+
+
+EFFICIENTNET_LAYERS = {"l11": 11, "l13": 13, "l15": 15, "l16": 16, "head": 17}
+"""probed maps: after 11, 13, 15, 16 blocks (112, 192, 192, 320 channels) and the 1x1 head conv (1280)"""
+POOLINGS = {"mean": (1, 1), "grid2": (2, 2)}
+
+
+def efficientnet_encoder(image_sizes: tuple[int, ...] = (128,)) -> Encoder:
+    """EfficientNet-Lite0 at every `EFFICIENTNET_LAYERS` map and `POOLINGS` pooling, from one pass per input
+    size; names like `efficientnet_lite0_l15_mean` (`_160px` appended for inputs other than 128 px)."""
+    import torch.nn.functional as F
+
+    from .efficientnet import imagenet_normalise, load_efficientnet_lite0
+
+    net = load_efficientnet_lite0().to(memory_format=torch.channels_last)
+
+    def encode(rgb, depth):
+        out = {}
+        for size in image_sizes:
+            x = imagenet_normalise(rgb, size).contiguous(memory_format=torch.channels_last)
+            maps = net.feature_maps(x, list(EFFICIENTNET_LAYERS.values()))
+            suffix = "" if size == 128 else f"_{size}px"
+            for lname, layer in EFFICIENTNET_LAYERS.items():
+                for pname, grid in POOLINGS.items():
+                    out[f"efficientnet_lite0_{lname}_{pname}{suffix}"] = F.adaptive_avg_pool2d(maps[layer], grid
+                                                                                              ).flatten(1)
+        return out
+    return encode
+
+
+def clip_encoder(checkpoint: Path) -> Encoder:
+    from .backbones import load_open_clip_rn50
+
+    rgb_net = load_open_clip_rn50(checkpoint).eval()
+    return lambda rgb, depth: {"clip_rn50": rgb_net(rgb)}
+
+
+def probe_backbones(preset: str = "small", *, frames: int = 2800, cache_dir: Path | None = None,
+                    clip_checkpoint: Path | None = None, image_sizes: tuple[int, ...] = (128,), seed: int = 0
+                    ) -> dict[str, dict]:
+    """Render (or load) `frames` labelled frames in val and in eval houses, encode them with every candidate
+    backbone and probe each: the JSON `scripts/probe_backbones.py --json` prints."""
+    from cnav_sapien.assets import data_root
+
+    from .pretrain import default_backbones
+
+    cache_dir = Path(cache_dir) if cache_dir is not None else data_root() / "probe"
+    fit = load_or_render_probe_frames(preset, "val", frames, cache_dir / f"{preset}_val_{frames}.pt", seed=seed)
+    test = load_or_render_probe_frames(preset, "eval", frames, cache_dir / f"{preset}_eval_{frames}.pt", seed=seed)
+    fit_y, test_y = probe_labels(fit), probe_labels(test)
+    encoders = [small_cnn_encoder(default_backbones()), efficientnet_encoder(image_sizes)]
+    if clip_checkpoint is not None:
+        encoders.append(clip_encoder(clip_checkpoint))
+    results: dict[str, dict] = {}
+    for encoder in encoders:
+        fit_x, test_x = encode_all(encoder, fit, desc="encode val"), encode_all(encoder, test, desc="encode eval")
+        for name in fit_x:
+            per_cat = auroc_per_category(fit_x[name], fit_y, test_x[name], test_y, seed=seed)
+            results[name] = {"mean_auroc": round(float(np.mean(list(per_cat.values()))), 4),
+                             "per_category": per_cat, "frames": {"fit": len(fit_y), "test": len(test_y)},
+                             "dim": int(fit_x[name].shape[1])}
+    return dict(sorted(results.items(), key=lambda kv: -kv[1]["mean_auroc"]))

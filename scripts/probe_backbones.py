@@ -1,0 +1,58 @@
+"""Linear probe of the frozen RGB backbones: per-category "goal in view?" AUROC in unseen houses.
+
+    python scripts/probe_backbones.py --json > benchmarks/probe/probe.json
+    python scripts/probe_backbones.py --clip-checkpoint /path/open_clip_model.safetensors
+
+Fitted on frames of val houses (train furniture models), scored on frames of eval houses (unseen models);
+see agents/probe.py. Prints one line per backbone (mean AUROC, dimensions), or the whole JSON with --json.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    preset: str = "small"
+    """preset whose val and eval houses are rendered"""
+    frames: int = 2800
+    """labelled frames per house set"""
+    cache_dir: Path | None = None
+    """rendered frames are kept here (default: data/probe)"""
+    clip_checkpoint: Path | None = None
+    """also probe CLIP RN50 from this local checkpoint"""
+    image_sizes: tuple[int, ...] = (128,)
+    """EfficientNet input sizes to probe (frames are rendered at 128 px and resized)"""
+    seed: int = 0
+    """seed of the frames' walks and of the fits"""
+    threads: int = 1
+    """torch threads"""
+    json: bool = False
+    """print the whole result as JSON"""
+
+
+def main(args: Args) -> None:
+    import torch
+
+    from agents.probe import probe_backbones
+
+    torch.set_num_threads(args.threads)
+    results = probe_backbones(args.preset, frames=args.frames, cache_dir=args.cache_dir,
+                              clip_checkpoint=args.clip_checkpoint, image_sizes=args.image_sizes, seed=args.seed)
+    if args.json:
+        print(json.dumps(results, indent=1))
+        return
+    for name, r in results.items():
+        print(f"{name:40s} mean AUROC {r['mean_auroc']:.3f}  dim {r['dim']:5d}  "
+              f"categories {len(r['per_category'])}  frames fit {r['frames']['fit']} test {r['frames']['test']}")
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))

@@ -1,0 +1,50 @@
+"""The backbone probe: labels, per-category AUROC on held-out frames, and its output schema."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from agents.probe import MIN_POSITIVES, PROBE_RANGE_M, auroc_per_category, encode_all, probe_labels
+from cnav_sapien.constants import CATEGORIES, NUM_CATEGORIES
+
+
+def test_labels_are_visible_and_near():
+    visible = torch.zeros(3, NUM_CATEGORIES, dtype=torch.bool)
+    distance = torch.full((3, NUM_CATEGORIES), math.nan)
+    visible[0, 0], distance[0, 0] = True, PROBE_RANGE_M - 0.1
+    visible[1, 0], distance[1, 0] = True, PROBE_RANGE_M + 0.1
+    labels = probe_labels({"visible": visible, "distance": distance})
+    assert labels[:, 0].tolist() == [True, False, False]
+    assert labels.sum() == 1
+
+
+def test_auroc_separates_informative_from_useless_features():
+    rng = np.random.default_rng(0)
+    n = 400
+    y = np.zeros((n, NUM_CATEGORIES), dtype=bool)
+    y[:, 0] = rng.random(n) < 0.3   # category 0: feature 0 says it
+    y[:, 1] = rng.random(n) < 0.3   # category 1: no feature says it
+    y[: MIN_POSITIVES - 1, 2] = True  # category 2: too few positives to probe
+    x = rng.normal(size=(n, 4))
+    x[:, 0] += 3 * y[:, 0]
+    half = n // 2
+    result = auroc_per_category(x[:half], y[:half], x[half:], y[half:])
+    assert set(result) == {CATEGORIES[0], CATEGORIES[1]}
+    assert result[CATEGORIES[0]] > 0.95
+    assert 0.35 < result[CATEGORIES[1]] < 0.65
+
+
+def test_encode_all_concatenates_batches_per_name():
+    frames = {"rgb": torch.zeros(5, 4, 4, 3, dtype=torch.uint8), "depth": torch.ones(5, 4, 4, 1)}
+    calls = []
+
+    def encoder(rgb, depth):
+        calls.append(len(rgb))
+        return {"a": torch.ones(len(rgb), 2), "b": torch.zeros(len(rgb), 3)}
+
+    out = encode_all(encoder, frames, batch_size=2)
+    assert calls == [2, 2, 1]
+    assert out["a"].shape == (5, 2) and out["b"].shape == (5, 3)
