@@ -127,6 +127,7 @@ class CNavObjectNavEnv(BaseEnv):
         self._path_length = 0.0
         self._called_stop = False
         self._d0 = 1.0
+        self._prev_distance = 0.0  # geodesic distance before the step being rewarded; set per episode
         kwargs.setdefault("sensor_configs", {})
         kwargs["sensor_configs"] = {"width": self.image_size, "height": self.image_size, **kwargs["sensor_configs"]}
         if obs_mode not in self.SUPPORTED_OBS_MODES:
@@ -227,6 +228,7 @@ class CNavObjectNavEnv(BaseEnv):
         self._d0 = max(ep.geodesic_distance, 1e-6)
         self.expert = make_expert(self.expert_kind, self.house, ep.goal_category) if self.expert_observation else None
         self._apply_pose()
+        self._prev_distance = self.distance_to_goal()
 
     def _apply_pose(self):
         self.agent.robot.set_qpos(torch.tensor(self._pose, dtype=torch.float32)[None])
@@ -288,8 +290,7 @@ class CNavObjectNavEnv(BaseEnv):
 
     def compute_dense_reward(self, obs, action, info):
         d = float(info["distance_to_goal"][0])
-        prev = getattr(self, "_prev_distance", d)
-        self._prev_distance = d
+        prev, self._prev_distance = self._prev_distance, d
         return torch.tensor([(prev - d) + 2.5 * float(info["success"][0]) - 0.01])
 
     def compute_normalized_dense_reward(self, obs, action, info):
@@ -370,6 +371,7 @@ class CNavObjectNavEnv(BaseEnv):
         super().set_state_dict({k: v for k, v in state.items() if k != "cnav"}, env_idx)
         if cnav is not None:
             self._apply_pose()
+            self._prev_distance = self.distance_to_goal()
 
     def visible_objects(self, min_pixels: int = 20) -> dict[int, tuple[int, float]]:
         """Objects in the last rendered frame: {object_id: (pixels, median depth m)} (segmentation labels)."""
