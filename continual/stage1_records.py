@@ -1,0 +1,94 @@
+"""Stage-1 measurements as small committed records: `benchmarks/stage1/<name>/summary.json`, `episodes.json`,
+`command.txt`.
+
+Why: `data/` and `runs/` vanish with the machine, and a stage-1 SR is only worth quoting with its sample size
+and interval. A record holds what README quotes (arch, setting, seed, split, preset, house range, episodes, SR,
+SPL, a 95 % Wilson interval on SR, the outcomes, the final BC loss) and the per-episode results it came from,
+so the numbers can be recomputed and compared without re-running anything.
+
+The interval: SR here is the mean over categories of per-category SR; with the same number of episodes per
+category (the benchmark's design) that equals the pooled success rate, whose Wilson interval
+(`scipy.stats.binomtest(...).proportion_ci(method="wilson")`) is given. With unequal counts `sr_pooled` says so.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+EPISODE_KEYS = ("episode_id", "category", "house_seed", "success", "spl", "soft_spl", "steps", "distance_to_goal",
+                "called_stop", "stop_prob", "goal_visible", "goal_distance")
+REQUIRED = ("arch", "setting", "seed", "split", "preset", "house_range", "episodes", "sr", "spl", "sr_ci95")
+
+
+def wilson_interval(successes: int, n: int, level: float = 0.95) -> list[float]:
+    """[low, high] in percent: the Wilson score interval of `successes` out of `n` (scipy.stats)."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        raise ValueError("an interval needs at least one episode")
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return [round(100.0 * float(ci.low), 1), round(100.0 * float(ci.high), 1)]
+
+
+def outcomes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """successes, false stops (stop called away from the goal), time-outs (never stopped)."""
+    return {"success": sum(bool(e["success"]) for e in episodes),
+            "false_stop": sum(bool(e["called_stop"]) and not e["success"] for e in episodes),
+            "timeout": sum(not e["called_stop"] and not e["success"] for e in episodes)}
+
+
+def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, seed: int, house_range: str,
+                   train: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The record of one evaluation (`EvalResult.to_json()`), with the training facts of `train` (a
+    `train_policy.py` summary.json: steps, seconds, final BC loss, frames) when given."""
+    episodes = evaluation["episodes"]
+    n = len(episodes)
+    counts = outcomes(episodes)
+    pooled = 100.0 * counts["success"] / n if n else 0.0
+    summary: dict[str, Any] = {
+        "arch": arch, "setting": setting, "seed": int(seed), "split": evaluation["split"],
+        "preset": evaluation["preset"], "house_range": house_range, "stages": evaluation["stages"],
+        "episodes": n, "sr": round(float(evaluation["sr"]), 2), "spl": round(float(evaluation["spl"]), 2),
+        "soft_spl": round(float(evaluation["soft_spl"]), 2), "sr_ci95": wilson_interval(counts["success"], n),
+        "sr_pooled": round(pooled, 2), "outcomes": counts,
+        "per_category": {c: {"sr": round(v["sr"], 2), "spl": round(v["spl"], 2), "episodes": v["episodes"]}
+                         for c, v in evaluation["per_category"].items()},
+        "decoding": evaluation.get("decoding"), "stop_gate": evaluation.get("stop_gate"),
+        "eval_seconds": round(float(evaluation["seconds"]), 1), "eval_steps": evaluation["steps"],
+    }
+    if train is not None:
+        final = train.get("train_final", {})
+        summary["train"] = {"steps": train.get("train_steps"), "seconds": train.get("train_seconds"),
+                            "final_bc_loss": final.get("bc_loss"), "frames": train.get("train_frames"),
+                            "trajectories": train.get("trajectories"),
+                            "policy_overrides": train.get("policy_overrides")}
+    summary.update(extra or {})
+    return summary
+
+
+def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any],
+                        command: str) -> Path:
+    """Write `summary.json`, `episodes.json` (per-episode results, the keys of EPISODE_KEYS) and `command.txt`."""
+    missing = [k for k in REQUIRED if k not in summary]
+    if missing:
+        raise ValueError(f"stage-1 summary lacks {', '.join(missing)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [{k: e.get(k) for k in EPISODE_KEYS} for e in evaluation["episodes"]]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "episodes.json").write_text(json.dumps(rows) + "\n")
+    (out / "command.txt").write_text(command.strip() + "\n")
+    return out
+
+
+def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
+    """Every `summary.json` under `root` (sorted by folder name), each with its folder as `record`."""
+    out = []
+    for path in sorted(Path(root).glob("*/summary.json")):
+        summary = json.loads(path.read_text())
+        summary["record"] = path.parent.name
+        out.append(summary)
+    return out

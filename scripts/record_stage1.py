@@ -1,0 +1,60 @@
+"""Turn one stage-1 evaluation into a committed record under benchmarks/stage1/<name>/.
+
+    python scripts/evaluate_policy.py --checkpoint runs/x/policy.pt --preset small --stages 1 --out runs/x/eval.json
+    python scripts/record_stage1.py --evaluation runs/x/eval.json --train-summary runs/x/summary.json \
+        --arch bev --setting "efficientnet, search demos, goal cues" --seed 0 --house-range eval \
+        --command "python scripts/train_policy.py ... && python scripts/evaluate_policy.py ..." \
+        --out benchmarks/stage1/bev_effnet_cues_s0_eval
+
+Writes summary.json (arch, setting, seed, split, preset, house_range, episodes, sr, spl, sr_ci95, outcomes,
+final BC loss, ...), episodes.json and command.txt; prints the summary.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from cnav_sapien.cli import run_cli
+
+
+@dataclass
+class Args:
+    evaluation: Path
+    """evaluation JSON: evaluate_policy.py --out, or a train_policy.py summary.json (its policy's result)"""
+    arch: str
+    """the policy's arch"""
+    setting: str
+    """what was trained how, in words (backbone, demonstrations, options)"""
+    seed: int
+    """training seed"""
+    house_range: str
+    """houses evaluated in: eval, val or train"""
+    command: str
+    """the commands that made it"""
+    out: Path
+    """record folder"""
+    train_summary: Path | None = None
+    """train_policy.py's summary.json (train steps, seconds, final BC loss)"""
+
+
+def main(args: Args) -> None:
+    from continual.stage1_records import stage1_summary, write_stage1_record
+
+    evaluation = json.loads(args.evaluation.read_text())
+    if "results" in evaluation:  # a train_policy.py summary: its policy's evaluation
+        train = evaluation if args.train_summary is None else json.loads(args.train_summary.read_text())
+        evaluation = evaluation["results"][evaluation["arch"]]
+    else:
+        train = json.loads(args.train_summary.read_text()) if args.train_summary else None
+    summary = stage1_summary(evaluation, arch=args.arch, setting=args.setting, seed=args.seed,
+                             house_range=args.house_range, train=train)
+    write_stage1_record(args.out, summary, evaluation, args.command)
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    run_cli(main, tyro.cli(Args))

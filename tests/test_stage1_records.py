@@ -1,0 +1,66 @@
+"""Stage-1 records: the Wilson interval (checked against its closed form), outcomes, the written files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from continual.stage1_records import (
+    REQUIRED,
+    outcomes,
+    read_stage1_records,
+    stage1_summary,
+    wilson_interval,
+    write_stage1_record,
+)
+
+
+def _closed_form_wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return 100 * (centre - half), 100 * (centre + half)
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 75), (23, 75), (38, 75), (75, 75), (1, 3)])
+def test_wilson_matches_the_closed_form(k, n):
+    low, high = wilson_interval(k, n)
+    ref = _closed_form_wilson(k, n)
+    assert low == pytest.approx(ref[0], abs=0.06) and high == pytest.approx(ref[1], abs=0.06)
+    assert low <= 100 * k / n <= high
+
+
+def test_wilson_known_case_and_bad_input():
+    assert wilson_interval(23, 75) == [21.4, 41.8]   # 30.7 % of 75 episodes
+    with pytest.raises(ValueError, match="at least one episode"):
+        wilson_interval(0, 0)
+
+
+def _evaluation():
+    eps = [{"episode_id": f"e{i}", "category": "bed" if i % 2 else "chair", "house_seed": 1, "success": i < 3,
+            "spl": 0.5 if i < 3 else 0.0, "soft_spl": 0.4, "steps": 10, "distance_to_goal": 0.0 if i < 3 else 2.0,
+            "called_stop": i < 5, "geodesic_distance": 3.0, "path_length": 4.0} for i in range(8)]
+    return {"split": "hm3d", "preset": "tiny", "stages": [1], "episodes": eps, "sr": 37.5, "spl": 18.75,
+            "soft_spl": 40.0, "per_category": {"bed": {"sr": 50.0, "spl": 25.0, "episodes": 4},
+                                               "chair": {"sr": 25.0, "spl": 12.5, "episodes": 4}},
+            "seconds": 3.0, "steps": 80}
+
+
+def test_outcomes_and_summary_and_files(tmp_path):
+    ev = _evaluation()
+    assert outcomes(ev["episodes"]) == {"success": 3, "false_stop": 2, "timeout": 3}
+    train = {"train_steps": 40, "train_seconds": 5.0, "train_final": {"bc_loss": 0.5}, "train_frames": 100,
+             "trajectories": 8, "policy_overrides": {}}
+    summary = stage1_summary(ev, arch="bev", setting="test", seed=0, house_range="eval", train=train)
+    assert all(k in summary for k in REQUIRED)
+    assert summary["episodes"] == 8 and summary["sr_ci95"] == wilson_interval(3, 8)
+    assert summary["train"]["final_bc_loss"] == 0.5
+    write_stage1_record(tmp_path / "r1", summary, ev, "python x.py")
+    assert (tmp_path / "r1" / "command.txt").read_text() == "python x.py\n"
+    assert len(json.loads((tmp_path / "r1" / "episodes.json").read_text())) == 8
+    [read] = read_stage1_records(tmp_path)
+    assert read["record"] == "r1" and read["sr"] == 37.5
+    with pytest.raises(ValueError, match="lacks sr_ci95"):
+        write_stage1_record(tmp_path / "r2", {k: 0 for k in REQUIRED if k != "sr_ci95"}, ev, "x")
