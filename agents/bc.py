@@ -13,6 +13,7 @@ their first 10 % instead (a 300-step test run would otherwise never reach lr).
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -176,6 +177,7 @@ def train_bc(
     gamma: float = PAPER.inflection_gamma, extra_loss: ExtraLoss | None = None,
     device: str | torch.device | None = None, progress: bool = True, log_every: int = 10,
     on_log: Callable[[dict[str, float]], None] | None = None,
+    validate: Callable[[NavPolicy], float] | None = None, validate_every: int = 0,
 ) -> dict:
     """Behaviour-clone `policy` on batches from `dataloader_fn()` (called again for every epoch).
 
@@ -183,7 +185,13 @@ def train_bc(
     added to the BC loss (`out` is `policy(batch)`: features and logits), and so is `config.progress_loss` times
     `progress_loss` where the policy has a proximity head; continual strategies put their
     distillation / replay terms there. Every `log_every` steps `on_log` receives the running logs.
-    Returns {"steps", "seconds", "steps_per_second", "final": last logs, "history": [logs ...]}.
+
+    `validate(policy) -> loss` (e.g. the teacher-forced BC loss on held-out houses) runs every `validate_every`
+    steps and after the last; the weights with the lowest value are restored at the end. Why: on a few
+    hundred demonstrations the training loss keeps falling while the policy memorises its houses; a held-out
+    loss turns up when that starts.
+    Returns {"steps", "seconds", "steps_per_second", "final": last logs, "history": [logs ...]} and, with
+    `validate`, "validation": [{"step", "val_loss"} ...] and "best_step".
     """
     if steps is None:
         if epochs is None:
@@ -198,6 +206,8 @@ def train_bc(
     logs: dict[str, float] = {}
     start = time.perf_counter()
     bar = tqdm(total=steps, desc=f"bc {policy.arch}", disable=not progress)
+    validation: list[dict[str, float]] = []
+    best: tuple[float, int, dict] | None = None
     for step, batch in enumerate(_batches(dataloader_fn, steps), start=1):
         batch = _to_device(batch, device)
         out = policy(batch)
@@ -225,10 +235,21 @@ def train_bc(
             history.append({"step": step, **logs})
             if on_log is not None:
                 on_log(history[-1])
+        if validate is not None and ((validate_every and step % validate_every == 0) or step == steps):
+            val_loss = float(validate(policy))
+            policy.train()
+            validation.append({"step": step, "val_loss": val_loss})
+            bar.set_postfix(loss=f"{logs['loss']:.3f}", val=f"{val_loss:.3f}")
+            if best is None or val_loss < best[0]:
+                best = (val_loss, step, copy.deepcopy(policy.state_dict()))
     bar.close()
     seconds = time.perf_counter() - start
-    return {"steps": steps, "seconds": seconds, "steps_per_second": steps / max(seconds, 1e-9), "final": logs,
-            "history": history}
+    out = {"steps": steps, "seconds": seconds, "steps_per_second": steps / max(seconds, 1e-9), "final": logs,
+           "history": history}
+    if best is not None:
+        policy.load_state_dict(best[2])
+        out.update(validation=validation, best_step=best[1], best_val_loss=best[0])
+    return out
 
 
 BACKBONES_KEY = "backbones"  # checkpoint `extra` key: the backbone_id the policy was trained on

@@ -532,6 +532,30 @@ class SingleStageConfig:
     temperature: float = 1.0
     stop_threshold: float = 0.0
     stop_gate: float = 0.0
+    holdout_houses: int = 0  # train houses held out of training: the lowest held-out BC loss picks the weights
+    validate_every: int | None = None  # steps between held-out checks (None: once per epoch)
+
+
+def holdout_split(cfg: RunConfig, stage: int, data: FeatureStageData, houses: int
+                  ) -> tuple[FeatureStageData, FeatureStageData, list[int]]:
+    """The stage's trajectories split by house: those of the last `houses` train houses (by seed) held out,
+    the rest for training. Why by house: a held-out trajectory from a trained-on house would reward memorising
+    the house. Returns (train, held_out, held-out house seeds)."""
+    from cnav_sapien.demos import load_stage
+
+    demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise, expert=cfg.demo_expert)
+    house_of = demos.trajectory_houses()
+    seeds = sorted(set(house_of.values()))
+    if not 0 < houses < len(seeds):
+        raise RunError(f"holdout_houses must be between 1 and {len(seeds) - 1} (the stage has {len(seeds)} "
+                       f"train houses), got {houses}")
+    held = set(seeds[-houses:])
+    held_ids = [t for t, h in house_of.items() if h in held]
+    train_ids = [t for t, h in house_of.items() if h not in held]
+    kwargs = dict(with_bev=data.with_bev, seed=cfg.seed + stage, random_start=cfg.random_start,
+                  length_buckets=cfg.length_buckets)
+    return (FeatureStageData(data.cache, traj_ids=train_ids, **kwargs),
+            FeatureStageData(data.cache, traj_ids=held_ids, **kwargs), sorted(held))
 
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
@@ -546,6 +570,9 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     if cfg.eval_house_range not in ("eval", "val"):
         raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
     check_training_options(cfg)
+    if not 0 <= cfg.holdout_houses < preset.train_houses:  # before any work; holdout_split checks the demos
+        raise RunError(f"holdout_houses must be between 1 and {preset.train_houses - 1} (0: off), "
+                       f"got {cfg.holdout_houses}")
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
@@ -556,11 +583,20 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     backbones = load_backbones_for(run_cfg)
     detector = goal_detector_for(cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
-    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     batch_size = cfg.batch_size or preset.batch_size
-    steps = _train_steps(cfg, preset, len(data.batches(batch_size)))
+    held_out_houses: list[int] = []
+    validate = None
+    if cfg.holdout_houses:
+        from agents.bc import teacher_forced_metrics
+
+        data, held_out, held_out_houses = holdout_split(run_cfg, cfg.stage, data, cfg.holdout_houses)
+        validate = lambda p: teacher_forced_metrics(p, held_out.batches(batch_size))["bc_loss"]  # noqa: E731
+    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
+    epoch_batches = len(data.batches(batch_size))
+    steps = _train_steps(cfg, preset, epoch_batches)
     lr = _learning_rate(cfg)
-    log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress)
+    log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress,
+                   validate=validate, validate_every=cfg.validate_every or epoch_batches)
     policy.eval()
     out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -585,5 +621,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}
+    if validate is not None:
+        summary.update(holdout_houses=held_out_houses, validation=log["validation"], best_step=log["best_step"],
+                       best_val_loss=log["best_val_loss"])
     _write_json(out_dir / "summary.json", summary)
     return summary

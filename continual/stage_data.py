@@ -7,7 +7,7 @@ batches with `mask`, reshuffled every epoch from a seeded generator.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -24,11 +24,12 @@ class FeatureStageData:
 
     `extra`: more caches whose trajectories train alongside the stage's own (the labelled on-policy states of
     `continual.dagger`); `cache` stays the stage's demonstrations (what replay-size accounting reads).
+    `traj_ids`: keep only the stage's trajectories with these ids (a held-out split; `extra` is kept whole).
     """
 
     def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
                  seed: int = 0, max_len: int | None = None, random_start: float = 0.0, length_buckets: int = 0,
-                 extra: Sequence[FeatureCache] = ()):
+                 extra: Sequence[FeatureCache] = (), traj_ids: Collection[int] | None = None):
         for c in (cache, *extra):
             if with_bev and not c.meta.get("with_bev"):
                 raise ValueError(f"feature cache {c.directory} was built without BEV maps")
@@ -39,7 +40,10 @@ class FeatureStageData:
         self.random_start = random_start  # see TrajectoryBatches: only this stage's own batches are cropped
         self.length_buckets = length_buckets  # see TrajectoryBatches
         self.generator = torch.Generator().manual_seed(seed)
-        self._trajectories = [self._load(c, i) for c in (cache, *extra) for i in range(len(c))]
+        keep = None if traj_ids is None else set(traj_ids)
+        own = [i for i, t in enumerate(cache.trajectories) if keep is None or t["traj_id"] in keep]
+        self._trajectories = [self._load(cache, i) for i in own]
+        self._trajectories += [self._load(c, i) for c in extra for i in range(len(c))]
 
     def _load(self, cache: FeatureCache, i: int) -> TensorDict:
         td = cache.trajectory(i)

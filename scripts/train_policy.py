@@ -45,6 +45,11 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
     """eval (unseen houses: the benchmark) or val (unseen houses, train furniture: for choosing settings)"""
     random_start: float = 0.0
     """probability that a training trajectory starts at a random frame, pose re-expressed from there (0: off)"""
+    holdout_houses: int = 0
+    """hold the demonstrations of this many train houses out of training; their teacher-forced BC loss is
+    measured every --validate-every steps and the weights with the lowest one are kept (0: off, the paper's)"""
+    validate_every: int | None = None
+    """steps between the held-out checks (default: once per epoch)"""
 
 
 def main(args: Args) -> None:
@@ -59,6 +64,7 @@ def main(args: Args) -> None:
         eval_workers=args.eval_workers,
         eval_episodes_per_category=args.eval_episodes_per_category, baselines=args.baselines,
         backbones=args.backbones, random_start=args.random_start, eval_house_range=args.eval_house_range,
+        holdout_houses=args.holdout_houses, validate_every=args.validate_every,
         policy_overrides=args.policy_overrides(), **args.decoding_kwargs()))
     print(format_single_stage_table(summary))
 

@@ -206,3 +206,26 @@ def test_teacher_forced_metrics_count_steps_inflections_and_stops():
     assert metrics["inflection_accuracy"] == pytest.approx(2 / 3)  # 1->2, 2->0 right; 3->0 wrong
     assert metrics["final_stop_predicted"] == 0.5 and metrics["premature_stop"] == 0.5
     assert metrics["bc_loss"] > 0
+
+
+def test_validation_keeps_the_weights_with_the_lowest_held_out_loss():
+    from agents.files import state_dict_digest
+
+    torch.manual_seed(0)
+    policy = make_policy("rnn", TINY)
+    data = [random_batch("rnn", TINY, batch_size=4, steps=6)]
+    scores = iter([3.0, 1.0, 2.0, 4.0])  # the second check (step 4) is the best
+    digests = []
+
+    def validate(p):
+        p.eval()  # as teacher_forced_metrics leaves it: train_bc must switch back to training
+        digests.append(state_dict_digest(p.state_dict()))
+        return next(scores)
+
+    modes = []
+    result = train_bc(policy, lambda: data, steps=8, validate=validate, validate_every=2, progress=False,
+                      log_every=1, on_log=lambda logs: modes.append(policy.training))
+    assert [v["step"] for v in result["validation"]] == [2, 4, 6, 8]
+    assert result["best_step"] == 4 and result["best_val_loss"] == 1.0
+    assert state_dict_digest(policy.state_dict()) == digests[1]
+    assert modes[2:7] and all(modes[2:7])  # steps after a check trained in train mode

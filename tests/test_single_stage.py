@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 
-from continual.runner import SingleStageConfig, train_single_stage
+import pytest
+
+from continual.runner import RunError, SingleStageConfig, train_single_stage
 
 
 def test_tiny_train_and_eval_beats_random(tmp_path):
@@ -29,3 +31,19 @@ def test_tiny_train_and_eval_beats_random(tmp_path):
     saved = json.loads((tmp_path / "single__rnn__hm3d__stage1__tiny__0" / "summary.json").read_text())
     assert saved["train_steps"] == 300 and set(saved["results"]) == {"rnn", "random", "forward"}
     assert set(saved["train_final"]) == {"bc_loss", "loss"} and saved["train_final"]["loss"] > 0
+
+
+def test_holdout_houses_pick_the_weights_by_held_out_loss(tmp_path):
+    """--holdout-houses: the held-out house's demonstrations are not trained on; their BC loss is checked
+    each `validate_every` steps and the summary names the chosen step."""
+    cfg = SingleStageConfig(arch="rnn", preset="tiny", out=str(tmp_path), max_train_steps=20, baselines=False,
+                            eval_episodes_per_category=1, holdout_houses=1, validate_every=5)
+    summary = train_single_stage(cfg, progress=False)
+    assert [v["step"] for v in summary["validation"]] == [5, 10, 15, 20]
+    best = min(summary["validation"], key=lambda v: v["val_loss"])
+    assert summary["best_step"] == best["step"] and summary["best_val_loss"] == best["val_loss"]
+    assert len(summary["holdout_houses"]) == 1
+    assert 0 < summary["trajectories"] < 24  # the held-out house's trajectories left the training set
+    bad = SingleStageConfig(arch="rnn", preset="tiny", out=str(tmp_path), holdout_houses=3, baselines=False)
+    with pytest.raises(RunError, match="holdout_houses must be between 1 and 2"):
+        train_single_stage(bad, progress=False)

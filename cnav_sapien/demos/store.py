@@ -306,6 +306,12 @@ class DemoStage:
     def trajectory_bounds(self) -> list[tuple[int, int]]:
         return trajectory_bounds(self.data["traj_id"])
 
+    def trajectory_houses(self) -> dict[int, int]:
+        """{traj_id: house seed (`scene_id`)} of every stored trajectory."""
+        data = self.data
+        traj, scene = data["traj_id"].reshape(-1), data["scene_id"].reshape(-1)
+        return {int(traj[start]): int(scene[start]) for start, _ in self.trajectory_bounds()}
+
     def iter_trajectories(self) -> Iterator[TensorDictBase]:
         """Whole trajectories in `traj_id` order, each a TensorDict [T] of memory-mapped views."""
         data = self.data
