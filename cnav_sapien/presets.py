@@ -1,6 +1,7 @@
 """Experiment presets: how many houses, episodes, demonstrations and training epochs each scale uses.
 
 `tiny` is for tests, CI and `make demo` (minutes); `small` is the CPU benchmark (about an hour per run);
+`small_x3` is `small` with three times the train houses and demonstrations (same eval episodes);
 `paper` mirrors the paper's proportions (HM3D: ~12k demonstrations per category, 25 epochs) for a GPU.
 """
 
@@ -43,6 +44,11 @@ PRESETS: dict[str, Preset] = {
     "small": Preset("small", train_houses=120, eval_houses=10, demos_per_category=400,
                     eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=PAPER.epochs,
                     replay_per_category=20, pretrain_houses=24, demo_noise=0.2),
+    # `small` with three times the train houses and demonstrations (issue 7's "more demonstrations" lever);
+    # its eval and val episodes are `small`'s (they depend on neither), so SR compares directly
+    "small_x3": Preset("small_x3", train_houses=360, eval_houses=10, demos_per_category=1200,
+                       eval_episodes_per_category=25, geodesic_range_m=(1.5, 10.0), epochs=PAPER.epochs,
+                       replay_per_category=20, pretrain_houses=24, demo_noise=0.2),
     "paper": Preset("paper", train_houses=800, eval_houses=20, demos_per_category=2000,
                     eval_episodes_per_category=200, geodesic_range_m=(1.5, 20.0), epochs=PAPER.epochs,
                     replay_per_category=PAPER.replay_per_category, house=HouseConfig(min_rooms=5, max_rooms=8,

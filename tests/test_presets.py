@@ -1,0 +1,36 @@
+"""Presets: `small_x3` is `small` with more train houses and demonstrations, and the same eval episodes."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+
+import pytest
+
+from cnav_sapien.episodes import generate_episodes
+from cnav_sapien.presets import PresetError, get_preset
+
+TRAINING_DATA_FIELDS = {"name", "train_houses", "demos_per_category"}
+
+
+def test_small_x3_differs_from_small_only_in_its_training_data():
+    small, x3 = asdict(get_preset("small")), asdict(get_preset("small_x3"))
+    assert {k for k in small if small[k] != x3[k]} == TRAINING_DATA_FIELDS
+    assert x3["train_houses"] == 3 * small["train_houses"]
+    assert x3["demos_per_category"] == 3 * small["demos_per_category"]
+
+
+def test_eval_and_val_episodes_do_not_depend_on_the_training_data_fields():
+    """Why the SR of a `small_x3` policy compares with a `small` one: the episodes it is evaluated on are the
+    same (checked on tiny houses, where generating them is cheap)."""
+    tiny = get_preset("tiny")
+    more = replace(tiny, name="tiny_more", train_houses=2 * tiny.train_houses,
+                   demos_per_category=2 * tiny.demos_per_category)
+    for house_range in ("eval", "val"):
+        a = generate_episodes("hm3d", 1, house_range, tiny, 3, library=tiny.library)
+        b = generate_episodes("hm3d", 1, house_range, more, 3, library=more.library)
+        assert a == b and len(a) == 9
+
+
+def test_unknown_preset_is_one_line():
+    with pytest.raises(PresetError, match="unknown preset 'huge'.*small_x3"):
+        get_preset("huge")
