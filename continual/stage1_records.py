@@ -92,3 +92,37 @@ def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
         summary["record"] = path.parent.name
         out.append(summary)
     return out
+
+
+def format_stage1_table(records: Sequence[Mapping[str, Any]]) -> str:
+    """The markdown table README shows for the records (one row each, sorted by house range, arch, setting,
+    seed): SR with its 95 % interval, SPL, outcomes, final BC loss, episodes."""
+    header = ("| arch | setting | seed | houses | episodes | SR (95 % CI) | SPL | success / false stop / time-out "
+              "| final BC loss | record |\n|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    order = {"eval": 0, "val": 1, "train": 2}
+    for r in sorted(records, key=lambda r: (order.get(r["house_range"], 3), r["arch"], r["setting"], r["seed"])):
+        o = r.get("outcomes", {})
+        loss = (r.get("train") or {}).get("final_bc_loss")
+        low, high = r["sr_ci95"]
+        rows.append(f"| {r['arch']} | {r['setting']} | {r['seed']} | {r['house_range']} | {r['episodes']} | "
+                    f"{r['sr']:.1f} ({low:.1f}–{high:.1f}) | {r['spl']:.1f} | "
+                    f"{o.get('success', '')} / {o.get('false_stop', '')} / {o.get('timeout', '')} | "
+                    f"{'' if loss is None else f'{loss:.2f}'} | `{r.get('record', '')}` |")
+    return "\n".join([header, *rows])
+
+
+TABLE_START, TABLE_END = "<!-- stage1-table:start -->", "<!-- stage1-table:end -->"
+
+
+def readme_stage1_table(readme: str) -> str:
+    """The table between README's stage-1 markers."""
+    if TABLE_START not in readme or TABLE_END not in readme:
+        raise ValueError(f"README has no {TABLE_START} ... {TABLE_END} block")
+    return readme.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0].strip()
+
+
+def replace_readme_stage1_table(readme: str, table: str) -> str:
+    before, rest = readme.split(TABLE_START, 1)
+    after = rest.split(TABLE_END, 1)[1]
+    return f"{before}{TABLE_START}\n{table}\n{TABLE_END}{after}"

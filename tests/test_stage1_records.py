@@ -64,3 +64,15 @@ def test_outcomes_and_summary_and_files(tmp_path):
     assert read["record"] == "r1" and read["sr"] == 37.5
     with pytest.raises(ValueError, match="lacks sr_ci95"):
         write_stage1_record(tmp_path / "r2", {k: 0 for k in REQUIRED if k != "sr_ci95"}, ev, "x")
+
+
+def test_readme_stage1_table_is_the_generated_one():
+    """README quotes the committed records: its table must be what scripts/stage1_table.py generates."""
+    from pathlib import Path
+
+    from continual.stage1_records import format_stage1_table, readme_stage1_table
+
+    root = Path(__file__).resolve().parent.parent
+    records = read_stage1_records(root / "benchmarks" / "stage1")
+    assert readme_stage1_table((root / "README.md").read_text()) == format_stage1_table(records), (
+        "README's stage-1 table is stale: python scripts/stage1_table.py --write")
