@@ -226,13 +226,33 @@ class EfficientNetConfig:
         return layer_channels(self.layer) * self.pool_grid[0] * self.pool_grid[1]
 
 
+RUNTIMES = ("auto", "onnxruntime", "torch")
+"""how `EfficientNetRGB` runs its trunk: onnxruntime (about 3x faster on a CPU, within 1e-4 of torch; "auto"
+takes it where installed) or torch"""
+
+
+class _PooledTrunk(nn.Module):
+    """Normalised image [N, 3, S, S] -> Lite0's map after `layer` blocks, average-pooled, flattened: what
+    `EfficientNetRGB` computes after normalising, as one module for the ONNX exporter."""
+
+    def __init__(self, rgb: EfficientNetRGB):
+        super().__init__()
+        self.net, self.layer, self.pool = rgb.net, rgb.config.layer, rgb.pool
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.pool(self.net.features(x, self.layer))
+
+
 class EfficientNetRGB(nn.Module):
     """uint8 RGB [N, H, W, 3] -> [N, out_dim]: ImageNet-normalised, Lite0's map after `config.layer`, pooled.
 
-    Runs channels-last (three times faster on one CPU thread than channels-first, same numbers to 1e-5).
+    `runtime`: see `RUNTIMES`; the features do not depend on it beyond 1e-4 (checked on the first batch), so it
+    is not part of the layout (`config`) nor of the backbone id. With torch the trunk runs channels-last (three
+    times faster on one CPU thread than channels-first, same numbers to 1e-5).
     """
 
-    def __init__(self, config: EfficientNetConfig = EfficientNetConfig(), weights: str | Path | None = None):
+    def __init__(self, config: EfficientNetConfig = EfficientNetConfig(), weights: str | Path | None = None,
+                 runtime: str = "auto"):
         super().__init__()
         check_layer(config.layer)
         self.config = config
@@ -244,17 +264,55 @@ class EfficientNetRGB(nn.Module):
             raise BackboneError(str(e)) from None
         self.memory_format = torch.channels_last
         self.net = net.to(memory_format=self.memory_format)
+        with torch.inference_mode():
+            h, w = net.features(torch.zeros(1, 3, config.image_size, config.image_size), config.layer).shape[-2:]
+        rows, cols = config.pool_grid
+        # where the map divides into the grid, a fixed-kernel average pool: what adaptive pooling computes then,
+        # and what the ONNX exporter can express
+        self.pool_kernel = (h // rows, w // cols) if h % rows == 0 and w % cols == 0 else None
+        self.onnx = None
+        self.use_runtime(runtime)
+
+    def pool(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pool_kernel is not None:
+            return F.avg_pool2d(x, self.pool_kernel).flatten(1)
+        return F.adaptive_avg_pool2d(x, self.config.pool_grid).flatten(1)
+
+    def use_runtime(self, runtime: str) -> EfficientNetRGB:
+        """Run the trunk with `runtime` ("auto", "onnxruntime" or "torch"); "auto" falls back to torch where the
+        export or the check against torch fails."""
+        from .onnx_trunk import OnnxTrunk, OnnxTrunkError, onnxruntime_available
+
+        if runtime not in RUNTIMES:
+            raise BackboneError(f"unknown runtime {runtime!r} (expected one of: {', '.join(RUNTIMES)})")
+        if runtime == "onnxruntime" and not onnxruntime_available():
+            raise BackboneError("runtime 'onnxruntime' needs the onnx and onnxruntime packages")
+        self.runtime = "onnxruntime" if runtime == "onnxruntime" or (
+            runtime == "auto" and onnxruntime_available()) else "torch"
+        self.onnx = None
+        if self.runtime == "onnxruntime":
+            example = torch.zeros(1, 3, self.image_size, self.image_size)
+            self.onnx = OnnxTrunk(_PooledTrunk(self), example, key=f"efficientnet_lite0|{asdict(self.config)}")
+            try:
+                self.onnx.verify(torch.randn(2, 3, self.image_size, self.image_size,
+                                             generator=torch.Generator().manual_seed(0)))
+            except OnnxTrunkError as e:
+                if runtime == "onnxruntime":
+                    raise BackboneError(str(e)) from None
+                self.runtime, self.onnx = "torch", None
+        return self
 
     def use_memory_format(self, memory_format: torch.memory_format) -> EfficientNetRGB:
-        """Run in `memory_format` (`agents.bench` times channels-first against the default channels-last)."""
+        """Run the torch trunk in `memory_format` (`agents.bench` times channels-first against channels-last)."""
         self.memory_format = memory_format
         self.net = self.net.to(memory_format=memory_format)
         return self
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         x = imagenet_normalise(rgb, self.image_size, IMAGENET_MEAN, IMAGENET_STD)
-        x = self.net.features(x.contiguous(memory_format=self.memory_format), self.config.layer)
-        return F.adaptive_avg_pool2d(x, self.config.pool_grid).flatten(1)
+        if self.onnx is not None:
+            return self.onnx(x)
+        return self.pool(self.net.features(x.contiguous(memory_format=self.memory_format), self.config.layer))
 
 
 class FrozenBackbones(nn.Module):
@@ -315,10 +373,11 @@ def open_clip_backbones(clip_path: str | Path, depth: SmallDepthNet, *, model_na
 
 
 def efficientnet_backbones(depth: SmallDepthNet, config: EfficientNetConfig = EfficientNetConfig(), *,
-                           weights: str | Path | None = None) -> FrozenBackbones:
-    """EfficientNet-Lite0 for RGB (ImageNet weights: `weights`, default the package's file) with the small depth
-    CNN `depth` (e.g. the shipped pretrained one, `load_backbones(...).depth`), frozen."""
-    rgb = EfficientNetRGB(config, weights)
+                           weights: str | Path | None = None, runtime: str = "auto") -> FrozenBackbones:
+    """EfficientNet-Lite0 for RGB (ImageNet weights: `weights`, default the package's file; `runtime` as in
+    `RUNTIMES`) with the small depth CNN `depth` (e.g. the shipped pretrained one, `load_backbones(...).depth`),
+    frozen."""
+    rgb = EfficientNetRGB(config, weights, runtime)
     cfg = {"rgb": asdict(config), "depth": _depth_config_dict(depth)}
     return FrozenBackbones(rgb, depth, kind=EFFICIENTNET_KIND, config=cfg).eval().requires_grad_(False)
 

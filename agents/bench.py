@@ -24,15 +24,15 @@ def encode_rate(backbones, rgb: torch.Tensor, depth: torch.Tensor, *, repeats: i
     return float(np.median(rates))
 
 
-def channels_first(backbones):
-    """A copy of EfficientNet backbones running channels-first (what `EfficientNetRGB` avoids by default), or
-    None for other kinds."""
+def efficientnet_variant(backbones, runtime: str, memory_format: torch.memory_format = torch.channels_last):
+    """A copy of EfficientNet backbones running with `runtime` ("onnxruntime" / "torch") and, for torch,
+    `memory_format` (channels-first is what the default avoids), or None for other kinds."""
     import copy
 
-    if not hasattr(backbones.rgb, "use_memory_format"):
+    if not hasattr(backbones.rgb, "use_runtime"):
         return None
     other = copy.deepcopy(backbones)
-    other.rgb.use_memory_format(torch.contiguous_format)
+    other.rgb.use_runtime(runtime).use_memory_format(memory_format)
     return other
 
 
@@ -62,6 +62,8 @@ def bench_encoders(named_backbones: dict, *, frames: int = 128, threads: tuple[i
     before = torch.get_num_threads()
     out: dict = {"raw_render_per_s": round(raw, 1), "frames": frames, "image_size": list(rgb.shape[1:3])}
     for name, backbones in named_backbones.items():
+        if backbones is None:
+            continue
         entry = {}
         for n in threads:
             torch.set_num_threads(n)

@@ -2,8 +2,9 @@
 
     LP_NUM_THREADS=1 python scripts/bench_encode.py --json
 
-Backbones timed: the EfficientNet-Lite0 folder (channels-last, as used, and channels-first for comparison) and
-the small CNNs. Target: the default backbone's one-thread rate >= 0.6 x the raw render rate.
+Backbones timed: the EfficientNet-Lite0 folder with onnxruntime (the default where installed) and with torch
+(channels-last, and channels-first for comparison), and the small CNNs. Target: the default backbone's
+one-thread rate >= 0.6 x the raw render rate.
 """
 
 from __future__ import annotations
@@ -32,13 +33,17 @@ class Args:
 
 
 def main(args: Args) -> None:
+    import torch
+
     from agents.backbones import load_backbones
-    from agents.bench import bench_encoders, channels_first
+    from agents.bench import bench_encoders, efficientnet_variant
 
     efficientnet = load_backbones(args.efficientnet)
-    result = bench_encoders({"efficientnet_channels_last": efficientnet,
-                             "efficientnet_channels_first": channels_first(efficientnet),
-                             "small_cnn": load_backbones(args.small)}, frames=args.frames, repeats=args.repeats)
+    result = bench_encoders({
+        "efficientnet_onnxruntime": efficientnet_variant(efficientnet, "onnxruntime"),
+        "efficientnet_torch_channels_last": efficientnet_variant(efficientnet, "torch"),
+        "efficientnet_torch_channels_first": efficientnet_variant(efficientnet, "torch", torch.contiguous_format),
+        "small_cnn": load_backbones(args.small)}, frames=args.frames, repeats=args.repeats)
     if args.json:
         print(json.dumps(result))
         return
