@@ -92,7 +92,7 @@ def load_or_render_frames(preset: str, frames: int, *, seed: int = 0, frames_cac
 
 
 def build_default_backbones(preset: str = "small", frames: int = 14000, epochs: int = 8, seed: int = 0,
-                            out_dir: Path = DEFAULT_BACKBONES_DIR, frames_cache: Path | None = None,
+                            out_dir: Path = SMALL_BACKBONES_DIR, frames_cache: Path | None = None,
                             augment: bool = False, val_houses: int = 0, houses: int | None = None,
                             recolor: float = 0.0) -> dict:
     """Render (or reuse) labelled frames of the preset's pretraining houses, pretrain on all but the last

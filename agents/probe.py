@@ -141,13 +141,14 @@ def probe_backbones(preset: str = "small", *, frames: int = 2800, cache_dir: Pat
     backbone and probe each: the JSON `scripts/probe_backbones.py --json` prints."""
     from cnav_sapien.assets import data_root
 
-    from .pretrain import default_backbones
+    from .backbones import load_backbones
+    from .pretrain import SMALL_BACKBONES_DIR
 
     cache_dir = Path(cache_dir) if cache_dir is not None else data_root() / "probe"
     fit = load_or_render_probe_frames(preset, "val", frames, cache_dir / f"{preset}_val_{frames}.pt", seed=seed)
     test = load_or_render_probe_frames(preset, "eval", frames, cache_dir / f"{preset}_eval_{frames}.pt", seed=seed)
     fit_y, test_y = probe_labels(fit), probe_labels(test)
-    encoders = [small_cnn_encoder(default_backbones()), efficientnet_encoder(image_sizes)]
+    encoders = [small_cnn_encoder(load_backbones(SMALL_BACKBONES_DIR)), efficientnet_encoder(image_sizes)]
     if clip_checkpoint is not None:
         encoders.append(clip_encoder(clip_checkpoint))
     results: dict[str, dict] = {}
