@@ -38,9 +38,10 @@ def efficientnet_variant(backbones, runtime: str, memory_format: torch.memory_fo
 
 def bench_encoders(named_backbones: dict, *, frames: int = 128, threads: tuple[int, ...] = (1, 2),
                    repeats: int = 3, preset: str = "tiny") -> dict:
-    """Render `frames` frames of an eval house (random walk), time the raw render loop, then every backbone's
-    encode rate at each torch thread count; returns {"raw_render_per_s", "<name>": {"threads_<n>": fps,
-    "ratio_1_thread": fps / raw}, ...}."""
+    """Render `frames` frames of an eval house (random walk), then per backbone and torch thread count
+    `repeats` interleaved pairs (raw render rate of the same camera, encode rate of the frames); returns
+    {"raw_render_per_s": median, "<name>": {"threads_<n>": median fps, "ratio_1_thread": median of the
+    one-thread pairs' encode / render}, ...} (backbones given as None are skipped)."""
     import gymnasium as gym
 
     import cnav_sapien  # noqa: F401  (registers the env)
@@ -57,18 +58,30 @@ def bench_encoders(named_backbones: dict, *, frames: int = 128, threads: tuple[i
         if bool(term) or bool(trunc):
             obs, _ = env.reset()
     rgb, depth = torch.stack(rgb), torch.stack(depth).float()
-    raw = float(np.median([raw_render_rate(env, 50) for _ in range(repeats)]))
-    env.close()
     before = torch.get_num_threads()
-    out: dict = {"raw_render_per_s": round(raw, 1), "frames": frames, "image_size": list(rgb.shape[1:3])}
-    for name, backbones in named_backbones.items():
-        if backbones is None:
-            continue
-        entry = {}
-        for n in threads:
-            torch.set_num_threads(n)
-            entry[f"threads_{n}"] = round(encode_rate(backbones, rgb, depth, repeats=repeats), 1)
+    raws: list[float] = []
+    out: dict = {"frames": frames, "image_size": list(rgb.shape[1:3])}
+    try:
+        for name, backbones in named_backbones.items():
+            if backbones is None:
+                continue
+            entry, ratios = {}, []
+            for n in threads:
+                torch.set_num_threads(n)
+                rates = []
+                for _ in range(repeats):
+                    raw = raw_render_rate(env, 30)
+                    rate = encode_rate(backbones, rgb, depth, repeats=1)
+                    raws.append(raw)
+                    rates.append(rate)
+                    if n == 1:
+                        ratios.append(rate / raw)
+                entry[f"threads_{n}"] = round(float(np.median(rates)), 1)
+            if ratios:
+                entry["ratio_1_thread"] = round(float(np.median(ratios)), 3)
+            out[name] = entry
+    finally:
         torch.set_num_threads(before)
-        entry["ratio_1_thread"] = round(entry.get("threads_1", float("nan")) / raw, 3)
-        out[name] = entry
+        env.close()
+    out["raw_render_per_s"] = round(float(np.median(raws)), 1)
     return out
