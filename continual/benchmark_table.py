@@ -3,9 +3,10 @@
 Rows are methods in the paper's order (`continual.strategies.METHODS`: finetune, lora, lwf, merge, replay,
 cnav, joint), then C-Nav ablations (`continual.strategies.ABLATIONS` order); column groups are the archs
 (`agents.registry.ARCHS`). One table per (split, preset); a learning order other than 1-2-3-4 is a row of
-its own ("C-Nav [order 4-3-2-1]"); several seeds of one cell are averaged. Missing
-cells are "-" in markdown and empty in the CSV; the best value of each markdown column (as displayed, ties
-included) is bold.
+its own ("C-Nav [order 4-3-2-1]"); several seeds of one cell are averaged. Every value carries its 95 %
+interval, a bootstrap over the cell's evaluation episodes and seeds (`continual.intervals`): markdown shows
+"mean ± h" (h the larger distance from the mean to a bound), the CSV the bounds. Missing cells are "-" in
+markdown and empty in the CSV; the best mean of each markdown column (as displayed, ties included) is bold.
 
 Examples:
     >>> from continual.benchmark_table import benchmark_table, find_results
@@ -21,6 +22,7 @@ from pathlib import Path
 
 from agents.registry import ARCHS
 from cnav_sapien.fileio import atomic_write_text
+from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
 from continual.strategies import ABLATIONS, METHODS
 
@@ -33,8 +35,9 @@ COLUMNS: tuple[tuple[str, str], ...] = (("avg", "sr"), ("avg", "spl"), ("last", 
 """the four cells of each arch group: (Avg | Last, SR | SPL)"""
 MISSING = "-"
 
-Cell = tuple[float, float, float, float, int]
-"""Avg SR, Avg SPL, Last SR, Last SPL (means over seeds) and the number of seeds"""
+Cell = tuple[Estimate, Estimate, Estimate, Estimate, int]
+"""Avg SR, Avg SPL, Last SR, Last SPL (means over seeds, with intervals) and the number of seeds"""
+STATISTICS = {"avg": avg_statistic, "last": last_statistic}
 
 
 Row = tuple[str, tuple[str, ...], tuple[int, ...]]
@@ -74,13 +77,13 @@ def _group(results: Iterable[RunResults]) -> dict[tuple[str, str], dict[Row, dic
         rows = runs.setdefault((run.split, run.preset), {})
         rows.setdefault(run_row(run), {}).setdefault(run.arch, []).append(run)
     grouped: dict[tuple[str, str], dict[Row, dict[str, Cell]]] = {}
+    bootstrap = Bootstrap()
     for table, rows in sorted(runs.items()):
         grouped[table] = {}
         for key in sorted(rows, key=lambda row: row_key(*row)):
             cells = {}
             for arch, seeds in rows[key].items():
-                values = [sum(getattr(getattr(r, part), metric) for r in seeds) / len(seeds)
-                          for part, metric in COLUMNS]
+                values = [bootstrap.estimate(seeds, STATISTICS[part](metric)) for part, metric in COLUMNS]
                 cells[arch] = (*values, len(seeds))
             grouped[table][key] = cells
     return grouped
@@ -95,7 +98,7 @@ def _archs(grouped: dict[tuple[str, str], dict[Row, dict[str, Cell]]]) -> list[s
 def _markdown_table(split: str, preset: str, rows: dict[Row, dict[str, Cell]], archs: list[str]) -> str:
     header = ["Method"] + [f"{ARCH_LABELS.get(a, a)} {part.capitalize()} {metric.upper()}"
                            for a in archs for part, metric in COLUMNS]
-    shown = {key: {a: [f"{v:.1f}" for v in cells[a][:4]] for a in cells} for key, cells in rows.items()}
+    shown = {key: {a: [f"{v.value:.1f}" for v in cells[a][:4]] for a in cells} for key, cells in rows.items()}
     best: dict[tuple[str, int], float] = {}
     for cells in shown.values():
         for arch, values in cells.items():
@@ -111,13 +114,17 @@ def _markdown_table(split: str, preset: str, rows: dict[Row, dict[str, Cell]], a
                     out.append(MISSING)
                 else:
                     text = cells[arch][i]
-                    out.append(f"**{text}**" if float(text) == best[arch, i] else text)
+                    estimate = rows[row][arch][i]
+                    shown_text = format_pm(float(text), estimate.ci)
+                    out.append(shown_text.replace(text, f"**{text}**", 1) if float(text) == best[arch, i]
+                               else shown_text)
         lines.append("| " + " | ".join(out) + " |")
     seeds = [cells[a][4] for cells in rows.values() for a in cells]
     seeds_text = str(min(seeds)) if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
     averaged = " (averaged)" if max(seeds) > 1 else ""
     lines += ["", f"Avg: mean over stages; Last: final stage; SR / SPL in %. Seeds per cell: {seeds_text}{averaged}; "
-                  "best per column in bold."]
+                  "± 95 % interval (bootstrap over evaluation episodes and seeds; the larger distance to a bound, "
+                  "bounds in benchmark.csv); best mean per column in bold."]
     return "\n".join(lines)
 
 
@@ -133,12 +140,16 @@ def benchmark_table(results: Sequence[RunResults]) -> tuple[str, str]:
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["split", "preset", "method", "ablations", "stage_order", "label"]
                     + [f"{a}_{part}_{metric}" for a in archs for part, metric in COLUMNS]
+                    + [f"{a}_{part}_{metric}_ci95_{end}" for a in archs for part, metric in COLUMNS
+                       for end in ("low", "high")]
                     + [f"{a}_seeds" for a in archs])
     for (split, preset), rows in grouped.items():
         for (method, ablations, order), cells in rows.items():
-            values = [f"{cells[a][i]:.4f}" if a in cells else "" for a in archs for i in range(len(COLUMNS))]
+            values = [f"{cells[a][i].value:.4f}" if a in cells else "" for a in archs for i in range(len(COLUMNS))]
+            bounds = [f"{getattr(cells[a][i], end):.4f}" if a in cells and cells[a][i].low is not None else ""
+                      for a in archs for i in range(len(COLUMNS)) for end in ("low", "high")]
             writer.writerow([split, preset, method, "+".join(ablations), "-".join(str(k) for k in order),
-                             row_label(method, ablations, order), *values,
+                             row_label(method, ablations, order), *values, *bounds,
                              *[cells[a][4] if a in cells else 0 for a in archs]])
     return markdown, buffer.getvalue()
 

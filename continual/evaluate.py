@@ -116,8 +116,8 @@ class EpisodeRecord:
 class EvalResult:
     """Per-episode records and per-category / overall SR, SPL, SoftSPL (percent); `to_json()` is plain JSON.
 
-    `per_category[c]` = {"sr", "spl", "soft_spl", "episodes"}: the shape `continual.results.StageResult.
-    from_eval` takes. `sr` / `spl` / `soft_spl` are means over categories.
+    `per_category[c]` = {"sr", "spl", "soft_spl", "episodes", "per_episode"}: the shape `continual.results.
+    StageResult.from_eval` takes. `sr` / `spl` / `soft_spl` are means over categories.
     """
 
     policy: str
@@ -131,7 +131,7 @@ class EvalResult:
     workers: int
     batch_envs: int
     episodes: list[EpisodeRecord]
-    per_category: dict[str, dict[str, float | int]]
+    per_category: dict[str, dict[str, Any]]
     sr: float
     spl: float
     soft_spl: float
@@ -160,9 +160,10 @@ class EvalResult:
 
 
 def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tuple[dict, float, float, float]:
-    """Per-category {"sr", "spl", "soft_spl", "episodes"} (percent) and the means over categories that have
-    episodes: (per_category, sr, spl, soft_spl)."""
-    per_category: dict[str, dict[str, float | int]] = {}
+    """Per-category {"sr", "spl", "soft_spl", "episodes", "per_episode"} (percent; `per_episode` the episode
+    ids, successes and SPL fractions that `continual.results.EpisodeOutcomes` keeps for the 95 % intervals) and
+    the means over categories that have episodes: (per_category, sr, spl, soft_spl)."""
+    per_category: dict[str, dict[str, Any]] = {}
     for category in categories:
         rows = [r for r in records if r.category == category]
         if not rows:
@@ -172,6 +173,8 @@ def aggregate(records: Sequence[EpisodeRecord], categories: Sequence[str]) -> tu
             "spl": 100.0 * float(np.mean([r.spl for r in rows])),
             "soft_spl": 100.0 * float(np.mean([r.soft_spl for r in rows])),
             "episodes": len(rows),
+            "per_episode": {"episode_id": [r.episode_id for r in rows], "success": [int(r.success) for r in rows],
+                            "spl": [round(float(r.spl), 4) for r in rows]},
         }
     if not per_category:
         return per_category, 0.0, 0.0, 0.0

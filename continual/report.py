@@ -2,11 +2,12 @@
 
 One run (`write_report(run_dir)`): a header (arch, method, split, preset, seed, ablations, stage order), Avg /
 Last, forgetting, memory, a per-stage table (SR, SPL, SR on new and old categories), the stage x category SR
-matrix and hyper-parameters, with three plots: `sr_spl.png` (SR solid, SPL dashed per stage, as the paper's
-benchmark figure), `old_new.png` (old vs new category SR per stage, as the appendix tables) and
-`sr_matrix.png` (heat map of the SR matrix). Several runs (`write_comparison_report(run_dirs, out_dir)`):
-the benchmark table, old / new SR per stage and method, and one `sr_spl.png` panel per (split, arch) with
-one colour per method; seeds of one method are averaged.
+matrix and hyper-parameters; every SR / SPL with its 95 % interval (`continual.intervals`). Three plots:
+`sr_spl.png` (SR solid, SPL dashed per stage, as the paper's benchmark figure), `old_new.png` (old vs new
+category SR per stage, as the appendix tables) and `sr_matrix.png` (heat map of the SR matrix).
+Several runs (`write_comparison_report(run_dirs, out_dir)`): the benchmark table, old / new SR per stage and
+method (means over seeds with intervals over episodes and seeds), one row per run and seed, and one
+`sr_spl.png` panel per (split, arch) with one colour per method; seeds of one method are averaged.
 
 Examples:
     >>> from continual.report import write_comparison_report, write_report
@@ -38,6 +39,7 @@ from continual.benchmark_table import (
     run_row,
     write_benchmark_table,
 )
+from continual.intervals import Bootstrap, MissingEpisodes, format_ci, stage_statistic
 from continual.results import ResultsError, RunResults, load_results
 
 REPORT_FILE = "report.md"
@@ -58,8 +60,12 @@ def format_bytes(n: int) -> str:
     raise AssertionError("unreachable")
 
 
-def _pct(value: float | None) -> str:
-    return MISSING if value is None else f"{value:.1f}"
+def _pct(value: float | None, ci: Sequence[float] | None = None) -> str:
+    return MISSING if value is None else format_ci(value, ci)
+
+
+INTERVAL_NOTE = ("Brackets: 95 % intervals; Wilson over a category's episodes for one category after one stage, "
+                 "a seeded bootstrap over episodes (and seeds) for everything aggregated (`continual.intervals`).")
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -84,6 +90,7 @@ class _Curve:
             raise ResultsError(f"runs of {runs[0].label} on {runs[0].split}/{runs[0].arch} have different stage "
                                f"counts {sorted(lengths)}; cannot average them")
         self.label = row_label(*run_row(runs[0]))
+        self.runs = list(runs)
         self.seeds = len(runs)
         self.stages = list(range(1, len(runs[0].stages) + 1))
         self.sr = self._mean(runs, "sr")
@@ -204,8 +211,8 @@ def _stage_rows(run: RunResults) -> tuple[list[str], list[list[str]]]:
     rows = []
     for k, s in enumerate(run.stages, start=1):
         rows.append([str(k), str(s.stage), ", ".join(s.new_categories), str(len(s.categories)),
-                     _pct(s.sr), _pct(s.spl), *([_pct(s.soft_spl)] if soft else []), _pct(s.sr_new),
-                     _pct(s.sr_old), f"{s.train_seconds:.0f} s"])
+                     _pct(s.sr, s.sr_ci95), _pct(s.spl, s.spl_ci95), *([_pct(s.soft_spl)] if soft else []),
+                     _pct(s.sr_new, s.sr_new_ci95), _pct(s.sr_old, s.sr_old_ci95), f"{s.train_seconds:.0f} s"])
     return header, rows
 
 
@@ -224,9 +231,11 @@ def report_markdown(run: RunResults) -> str:
     memory = run.memory
     lines = _header(run)
     lines += ["", "## Summary", "",
-              *_table(["", "SR", "SPL"], [["Avg (mean over stages)", _pct(run.avg.sr), _pct(run.avg.spl)],
-                                         ["Last (final stage)", _pct(run.last.sr), _pct(run.last.spl)]]),
-              "",
+              *_table(["", "SR", "SPL"], [["Avg (mean over stages)", _pct(run.avg.sr, run.avg.sr_ci95),
+                                          _pct(run.avg.spl, run.avg.spl_ci95)],
+                                         ["Last (final stage)", _pct(run.last.sr, run.last.sr_ci95),
+                                          _pct(run.last.spl, run.last.spl_ci95)]]),
+              "", INTERVAL_NOTE, "",
               f"- Forgetting: {_pct(run.forgetting)} SR points (per category seen before the last stage: best "
               "earlier SR minus final SR, averaged).",
               f"- Memory kept between stages: feature buffer {format_bytes(memory.buffer_bytes)}, raw replay "
@@ -237,10 +246,13 @@ def report_markdown(run: RunResults) -> str:
               f"![SR (solid) and SPL (dashed) per stage]({SR_SPL_PNG})", "",
               f"![SR on old and new categories per stage]({OLD_NEW_PNG})", "",
               "## SR per stage and category", "",
-              "SR (%) of each category after each stage; `-` where the category is not yet seen.", ""]
+              "SR (%) of each category after each stage with its Wilson 95 % interval; `-` where the category is "
+              "not yet seen.", ""]
     matrix = run.sr_matrix
     lines += _table(["Stage", *matrix.categories],
-                    [[f"Stage {k}", *[_pct(v) for v in row]] for k, row in enumerate(matrix.sr, start=1)])
+                    [[f"Stage {k}", *[_pct(v, s.per_category[c].sr_ci95 if c in s.per_category else None)
+                                      for c, v in zip(matrix.categories, row, strict=True)]]
+                     for k, (s, row) in enumerate(zip(run.stages, matrix.sr, strict=True), start=1)])
     lines += ["", f"![SR per stage and category]({SR_MATRIX_PNG})", ""]
     if run.hyperparameters:
         lines += ["## Hyper-parameters", "",
@@ -259,19 +271,42 @@ def write_report(run_dir: str | Path) -> Path:
     return atomic_write_text(run_dir / REPORT_FILE, report_markdown(run))
 
 
+def _stage_cell(bootstrap: Bootstrap, curve: _Curve, index: int, which: str) -> str:
+    try:
+        estimate = bootstrap.estimate(curve.runs, stage_statistic(index, "sr", which))
+    except MissingEpisodes:  # no old categories at the first stage
+        return MISSING
+    return _pct(estimate.value, estimate.ci)
+
+
+def _seed_rows(curves: Sequence[_Curve]) -> list[list[str]]:
+    rows = []
+    for curve in curves:
+        for run in sorted(curve.runs, key=lambda r: r.seed):
+            rows.append([curve.label, str(run.seed), _pct(run.avg.sr, run.avg.sr_ci95),
+                         _pct(run.avg.spl, run.avg.spl_ci95), _pct(run.last.sr, run.last.sr_ci95),
+                         _pct(run.last.spl, run.last.spl_ci95), _pct(run.forgetting)])
+    return rows
+
+
 def comparison_markdown(runs: Sequence[RunResults], benchmark_md: str) -> str:
-    """The comparison.md text: benchmark table, then SR on new and old categories per stage and method."""
+    """The comparison.md text: benchmark table, then per (split, arch) SR on new and old categories per stage and
+    method (means over seeds, intervals over episodes and seeds) and one row per run (seed)."""
     lines = ["# Comparison", "", f"{len(runs)} runs.", "", "## Benchmark", "", benchmark_md.strip(), "",
-             f"![SR (solid) and SPL (dashed) per stage]({SR_SPL_PNG})", ""]
+             f"![SR (solid) and SPL (dashed) per stage]({SR_SPL_PNG})", "", INTERVAL_NOTE, ""]
+    bootstrap = Bootstrap()
     for (split, arch), curves in _panels(runs).items():
         stages = max((c.stages for c in curves), key=len)
         header = ["Method", *[f"Stage {k}" for k in stages]]
         lines += [f"## {split.upper()}-{ARCH_LABELS.get(arch, arch)}", ""]
-        for title, key in (("SR on new categories", "sr_new"), ("SR on old categories", "sr_old")):
+        for title, which in (("SR on new categories", "new"), ("SR on old categories", "old")):
             rows = [[c.label + (f" ({c.seeds} seeds)" if c.seeds > 1 else ""),
-                     *[_pct(v) for v in getattr(c, key)], *[MISSING] * (len(stages) - len(c.stages))]
+                     *[_stage_cell(bootstrap, c, k, which) for k in range(len(c.stages))],
+                     *[MISSING] * (len(stages) - len(c.stages))]
                     for c in curves]
             lines += [f"### {title}", "", *_table(header, rows), ""]
+        lines += ["### Per seed", "", *_table(["Method", "Seed", "Avg SR", "Avg SPL", "Last SR", "Last SPL",
+                                               "Forgetting"], _seed_rows(curves)), ""]
     return "\n".join(lines)
 
 

@@ -11,11 +11,21 @@ so `new_categories` are that split stage's categories; positions in the sequence
     {"arch", "method", "split", "preset", "seed", "ablations": [...], "stage_order": [...],
      "hyperparameters": {...},
      "stages": [{"stage", "categories", "new_categories", "sr", "spl", "sr_new", "sr_old",
-                 "per_category": {cat: {"sr", "spl", "episodes"[, "soft_spl"]}}, "train_seconds"[, "soft_spl"],
+                 "sr_ci95", "spl_ci95", "sr_new_ci95", "sr_old_ci95",
+                 "per_category": {cat: {"sr", "spl", "episodes"[, "soft_spl"], "sr_ci95", "spl_ci95"
+                                        [, "per_episode": {"episode_id": [...], "success": [0 | 1, ...],
+                                                           "spl": [0..1, ...]}]}},
+                 "train_seconds"[, "soft_spl"],
                  ...further keys of the runner (train_steps, train_loss) are kept as they are}],
-     "avg": {"sr", "spl"}, "last": {"sr", "spl"}, "forgetting",
+     "avg": {"sr", "spl", "sr_ci95", "spl_ci95"}, "last": {...the same}, "forgetting",
      "memory": {"buffer_bytes", "raw_replay_bytes"[, "model_bytes"]},
-     "sr_matrix": {"stages": [...], "categories": [...], "sr": [[sr | null, ...], ...]}}
+     "sr_matrix": {"stages": [...], "categories": [...], "sr": [[sr | null, ...], ...]},
+     "intervals": {how the *_ci95 were computed}}
+
+Every `*_ci95` is a 95 % interval [low, high] in percent, or null where it cannot be computed (`sr_old_ci95`
+at the first stage; SPL intervals of results written before per-episode records were kept): Wilson for one
+category after one stage, a seeded bootstrap over episodes for the rest (`continual.intervals`). They are
+derived, so `finalize()` recomputes them; documents without them (older runs) still load.
 
 Examples:
     >>> from continual.results import RunResults, StageResult
@@ -42,10 +52,12 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from cnav_sapien.fileio import atomic_write_text
+from continual import intervals
 
 RESULTS_FILE = "results.json"
+STAGE_CI_KEYS = ("sr_ci95", "spl_ci95", "sr_new_ci95", "sr_old_ci95")
 _STAGE_KEYS = ("stage", "categories", "new_categories", "sr", "spl", "sr_new", "sr_old", "per_category",
-               "train_seconds", "soft_spl")
+               "train_seconds", "soft_spl", *STAGE_CI_KEYS)
 TOLERANCE = 0.05
 """how far a stored derived value (stage SR, Avg, ...) may be from its recomputation (rounded inputs)"""
 
@@ -60,13 +72,47 @@ def mean_or_none(values: Sequence[float]) -> float | None:
 
 
 @dataclass
+class EpisodeOutcomes:
+    """Per-episode results of one category after one stage, in evaluation order: episode ids, success (0 / 1)
+    and SPL as the env reports it (a fraction in [0, 1]). Why kept: the intervals resample episodes, and
+    runs evaluated on the same episodes (every seed and method of a preset) are compared episode by episode."""
+
+    episode_id: list[str]
+    success: list[bool]
+    spl: list[float]
+
+    @classmethod
+    def coerce(cls, value: EpisodeOutcomes | Mapping[str, Any]) -> EpisodeOutcomes:
+        if isinstance(value, EpisodeOutcomes):
+            return value
+        return cls(episode_id=[str(e) for e in value["episode_id"]], success=[bool(s) for s in value["success"]],
+                   spl=[float(v) for v in value["spl"]])
+
+    @classmethod
+    def from_records(cls, records: Sequence[Any]) -> EpisodeOutcomes:
+        """From evaluation records (`continual.evaluate.EpisodeRecord`s or their JSON dicts)."""
+        def get(record: Any, key: str) -> Any:
+            return record[key] if isinstance(record, Mapping) else getattr(record, key)
+        return cls(episode_id=[str(get(r, "episode_id")) for r in records],
+                   success=[bool(get(r, "success")) for r in records], spl=[float(get(r, "spl")) for r in records])
+
+    def to_json(self) -> dict[str, list]:
+        return {"episode_id": list(self.episode_id), "success": [int(s) for s in self.success],
+                "spl": [round(v, 4) for v in self.spl]}
+
+
+@dataclass
 class CategoryResult:
-    """Evaluation of one goal category after one stage: SR / SPL (percent) over `episodes` episodes."""
+    """Evaluation of one goal category after one stage: SR / SPL (percent) over `episodes` episodes, with their
+    95 % intervals (`sr_ci95` Wilson, `spl_ci95` bootstrap; derived) and, when kept, the per-episode results."""
 
     sr: float
     spl: float
     episodes: int
     soft_spl: float | None = None
+    per_episode: EpisodeOutcomes | None = None
+    sr_ci95: list[float] | None = None
+    spl_ci95: list[float] | None = None
 
     @classmethod
     def coerce(cls, value: CategoryResult | Mapping[str, Any]) -> CategoryResult:
@@ -76,24 +122,43 @@ class CategoryResult:
         if missing:
             raise ResultsError(f"category result {dict(value)!r} is missing {', '.join(missing)}")
         return cls(sr=float(value["sr"]), spl=float(value["spl"]), episodes=int(value["episodes"]),
-                   soft_spl=None if value.get("soft_spl") is None else float(value["soft_spl"]))
+                   soft_spl=None if value.get("soft_spl") is None else float(value["soft_spl"]),
+                   per_episode=None if value.get("per_episode") is None else EpisodeOutcomes.coerce(
+                       value["per_episode"]),
+                   sr_ci95=intervals.ci_or_none(value.get("sr_ci95")),
+                   spl_ci95=intervals.ci_or_none(value.get("spl_ci95")))
+
+    def annotate(self, category: str, bootstrap: intervals.Bootstrap | None = None) -> CategoryResult:
+        """Compute `sr_ci95` and `spl_ci95`; returns self."""
+        self.sr_ci95, self.spl_ci95 = intervals.category_intervals(self, category, bootstrap)
+        return self
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"sr": self.sr, "spl": self.spl, "episodes": self.episodes}
         if self.soft_spl is not None:
             out["soft_spl"] = self.soft_spl
+        out["sr_ci95"], out["spl_ci95"] = self.sr_ci95, self.spl_ci95
+        if self.per_episode is not None:
+            out["per_episode"] = self.per_episode.to_json()
         return out
 
 
 @dataclass
 class Metrics:
-    """An SR / SPL pair in percent (the paper's Avg and Last columns)."""
+    """An SR / SPL pair in percent (the paper's Avg and Last columns), with 95 % bootstrap intervals."""
 
     sr: float
     spl: float
+    sr_ci95: list[float] | None = None
+    spl_ci95: list[float] | None = None
 
-    def to_json(self) -> dict[str, float]:
-        return {"sr": self.sr, "spl": self.spl}
+    @classmethod
+    def coerce(cls, value: Mapping[str, Any]) -> Metrics:
+        return cls(sr=float(value["sr"]), spl=float(value["spl"]), sr_ci95=intervals.ci_or_none(value.get("sr_ci95")),
+                   spl_ci95=intervals.ci_or_none(value.get("spl_ci95")))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"sr": self.sr, "spl": self.spl, "sr_ci95": self.sr_ci95, "spl_ci95": self.spl_ci95}
 
 
 @dataclass
@@ -148,6 +213,10 @@ class StageResult:
     train_seconds: float
     soft_spl: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    sr_ci95: list[float] | None = None
+    spl_ci95: list[float] | None = None
+    sr_new_ci95: list[float] | None = None
+    sr_old_ci95: list[float] | None = None
 
     @classmethod
     def from_eval(cls, stage: int, categories_seen: Sequence[str], new_categories: Sequence[str],
@@ -157,7 +226,8 @@ class StageResult:
 
         `sr` / `spl` are means over `categories_seen`, `sr_new` over `new_categories`, `sr_old` over the
         previously seen categories (None when there are none, i.e. at stage 1); `soft_spl` is the mean when
-        every category reports one.
+        every category reports one. A category result may carry `per_episode` records
+        (`EpisodeOutcomes`); the 95 % intervals are computed here (`annotate`).
         """
         categories = list(categories_seen)
         new = list(new_categories)
@@ -182,7 +252,21 @@ class StageResult:
                    sr_new=mean_or_none([per_cat[c].sr for c in new]),
                    sr_old=mean_or_none([per_cat[c].sr for c in old]),
                    per_category={c: per_cat[c] for c in categories}, train_seconds=float(train_seconds),
-                   soft_spl=None if any(s is None for s in soft) else mean_or_none(soft))
+                   soft_spl=None if any(s is None for s in soft) else mean_or_none(soft)).annotate()
+
+    def annotate(self, bootstrap: intervals.Bootstrap | None = None, token: str | None = None,
+                 stages: Sequence[StageResult] | None = None) -> StageResult:
+        """Compute the 95 % intervals of the stage and of each category; returns self. `token` (the run's
+        `intervals.run_token`) and `stages` (the run's stages, this one among them) let cells without
+        per-episode records be resampled, drawn apart per run and stage (else those intervals stay None)."""
+        bootstrap = bootstrap or intervals.Bootstrap()
+        stages = list(stages) if stages is not None else [self]
+        for category, result in self.per_category.items():
+            result.annotate(category, bootstrap)
+        index = next(i for i, s in enumerate(stages) if s is self)
+        for key, value in intervals.stage_intervals(stages, index, bootstrap, token).items():
+            setattr(self, key, value)
+        return self
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -193,6 +277,7 @@ class StageResult:
         }
         if self.soft_spl is not None:
             out["soft_spl"] = self.soft_spl
+        out.update({key: getattr(self, key) for key in STAGE_CI_KEYS})
         return {**self.extra, **out}
 
     @classmethod
@@ -203,7 +288,8 @@ class StageResult:
                    per_category={c: CategoryResult.coerce(v) for c, v in d["per_category"].items()},
                    train_seconds=float(d["train_seconds"]),
                    soft_spl=None if d.get("soft_spl") is None else float(d["soft_spl"]),
-                   extra={k: v for k, v in d.items() if k not in _STAGE_KEYS})
+                   extra={k: v for k, v in d.items() if k not in _STAGE_KEYS},
+                   **{key: intervals.ci_or_none(d.get(key)) for key in STAGE_CI_KEYS})
 
 
 @dataclass
@@ -241,7 +327,8 @@ class RunResults:
         return "+".join([self.method, *self.ablations])
 
     def finalize(self) -> RunResults:
-        """Compute avg (mean of stage SR / SPL), last (final stage), forgetting and sr_matrix; returns self.
+        """Compute avg (mean of stage SR / SPL), last (final stage), forgetting, sr_matrix and every 95 %
+        interval (`continual.intervals`: over this run's episodes); returns self.
 
         Forgetting: for each category seen before the last stage, its best SR at an earlier stage minus its
         SR at the last stage, averaged over those categories (None with a single stage).
@@ -250,9 +337,17 @@ class RunResults:
             raise ResultsError("results: stages must be a non-empty list of stage results")
         if not self.stage_order:
             self.stage_order = [s.stage for s in self.stages]
-        self.avg = Metrics(sr=mean_or_none([s.sr for s in self.stages]), spl=mean_or_none([s.spl for s in self.stages]))
+        bootstrap, token = intervals.Bootstrap(), intervals.run_token(self)
+        for stage in self.stages:
+            stage.annotate(bootstrap, token, self.stages)
+
+        def metrics(statistic: Any) -> Metrics:
+            sr = bootstrap.stage_estimate(self.stages, statistic("sr"), token)
+            spl = bootstrap.stage_estimate(self.stages, statistic("spl"), token)
+            return Metrics(sr=sr.value, spl=spl.value, sr_ci95=sr.ci, spl_ci95=spl.ci)
+        self.avg = metrics(intervals.avg_statistic)
+        self.last = metrics(intervals.last_statistic)
         final = self.stages[-1]
-        self.last = Metrics(sr=final.sr, spl=final.spl)
         drops = []
         for category in final.categories:
             earlier = [s.per_category[category].sr for s in self.stages[:-1] if category in s.per_category]
@@ -275,6 +370,7 @@ class RunResults:
             "stages": [s.to_json() for s in self.stages],
             "avg": self.avg.to_json(), "last": self.last.to_json(), "forgetting": self.forgetting,
             "memory": self.memory.to_json(), "sr_matrix": self.sr_matrix.to_json(),
+            "intervals": dict(intervals.interval_method()),
         }
 
     @classmethod
@@ -291,8 +387,7 @@ def _from_json(d: Mapping[str, Any]) -> RunResults:
         stages=[StageResult.from_json(s) for s in d["stages"]], ablations=list(d["ablations"]),
         stage_order=[int(k) for k in d["stage_order"]], hyperparameters=dict(d["hyperparameters"]),
         memory=Memory.coerce(d["memory"]),
-        avg=Metrics(sr=float(d["avg"]["sr"]), spl=float(d["avg"]["spl"])),
-        last=Metrics(sr=float(d["last"]["sr"]), spl=float(d["last"]["spl"])),
+        avg=Metrics.coerce(d["avg"]), last=Metrics.coerce(d["last"]),
         forgetting=None if d["forgetting"] is None else float(d["forgetting"]),
         sr_matrix=SRMatrix(stages=[int(k) for k in matrix["stages"]], categories=list(matrix["categories"]),
                            sr=[[None if v is None else float(v) for v in row] for row in matrix["sr"]]))
@@ -347,6 +442,35 @@ def _close(stored: float | None, computed: float | None, path: str) -> None:
         _fail(path, f"= {stored!r} disagrees with its recomputation from the stages ({shown})")
 
 
+def _check_ci(d: Mapping[str, Any], key: str, where: str) -> None:
+    problem = intervals.check_ci(d.get(key))
+    if problem:
+        _fail(f"{where}.{key}", problem)
+
+
+def _validate_per_episode(result: Mapping[str, Any], where: str) -> None:
+    """Optional per-episode records: three lists as long as `episodes`, agreeing with the cell's SR / SPL."""
+    records = result.get("per_episode")
+    if records is None:
+        return
+    where = f"{where}.per_episode"
+    ids = _strings(records, "episode_id", where)
+    success = _typed(records, "success", where, list, "a list of 0 / 1")
+    spl = _typed(records, "spl", where, list, "a list of numbers in [0, 1]")
+    if not len(ids) == len(success) == len(spl) == result["episodes"]:
+        _fail(where, f"must hold {result['episodes']} episodes (the cell's count) in each list, got "
+                     f"{len(ids)} ids, {len(success)} successes, {len(spl)} SPL values")
+    if len(set(ids)) != len(ids):
+        _fail(f"{where}.episode_id", "must not repeat an episode")
+    if not all(v in (0, 1) for v in success):
+        _fail(f"{where}.success", f"must be a list of 0 / 1, got {success!r}")
+    if not all(_is_number(v) and 0.0 <= v <= 1.0 for v in spl):
+        _fail(f"{where}.spl", "must be a list of numbers in [0, 1]")
+    if ids:
+        _close(result["sr"], 100.0 * sum(success) / len(ids), f"{where[:-len('.per_episode')]}.sr")
+        _close(result["spl"], 100.0 * sum(spl) / len(ids), f"{where[:-len('.per_episode')]}.spl")
+
+
 def _validate_stage(s: Any, where: str) -> None:
     stage = _typed(s, "stage", where, int, "an integer >= 1")
     if stage < 1:
@@ -368,6 +492,9 @@ def _validate_stage(s: Any, where: str) -> None:
             _fail(f"{cat_where}.episodes", f"must be an integer >= 0, got {episodes!r}")
         if per_category[category].get("soft_spl") is not None:
             _percent(per_category[category], "soft_spl", cat_where)
+        for key in ("sr_ci95", "spl_ci95"):
+            _check_ci(per_category[category], key, cat_where)
+        _validate_per_episode(per_category[category], cat_where)
     for category in per_category:
         if category not in categories:
             _fail(f"{where}.per_category.{category}", f"is not a seen category ({', '.join(categories)})")
@@ -378,6 +505,8 @@ def _validate_stage(s: Any, where: str) -> None:
         _fail(f"{where}.new_categories", "must not be empty")
     if s.get("soft_spl") is not None:
         _percent(s, "soft_spl", where)
+    for key in STAGE_CI_KEYS:
+        _check_ci(s, key, where)
     seconds = _get(s, "train_seconds", where)
     if not _is_number(seconds) or seconds < 0:
         _fail(f"{where}.train_seconds", f"must be a number >= 0, got {seconds!r}")
@@ -415,6 +544,8 @@ def validate_results(results: Mapping[str, Any]) -> None:
     for key in ("avg", "last"):
         _percent(_get(results, key, ""), "sr", key)
         _percent(_get(results, key, ""), "spl", key)
+        _check_ci(results[key], "sr_ci95", key)
+        _check_ci(results[key], "spl_ci95", key)
     forgetting = _get(results, "forgetting", "")
     if forgetting is not None and (not _is_number(forgetting) or abs(forgetting) > 100):
         _fail("forgetting", f"must be a number in [-100, 100] or null, got {forgetting!r}")
@@ -475,7 +606,10 @@ def save_results(path: str | Path, results: RunResults | Mapping[str, Any]) -> P
 
 
 def load_results(path: str | Path) -> RunResults:
-    """Read and validate results.json (`path` is the file or its run folder)."""
+    """Read and validate results.json (`path` is the file or its run folder), finalized (intervals computed).
+
+    A results.json written before per-episode records were kept gets them from the run folder's
+    `stage_<k>/evaluation.json` where those exist and agree with it (`attach_stage_episodes`)."""
     path = Path(path)
     if path.is_dir():
         path = path / RESULTS_FILE
@@ -486,6 +620,33 @@ def load_results(path: str | Path) -> RunResults:
     except json.JSONDecodeError as e:
         raise ResultsError(f"results: {path} is not valid JSON ({e})") from None
     try:
-        return RunResults.from_json(doc)
+        run = RunResults.from_json(doc)
     except ResultsError as e:
         raise ResultsError(f"{e} (in {path})") from None
+    attach_stage_episodes(run, path.parent)
+    return run.finalize()
+
+
+def attach_stage_episodes(run: RunResults, run_dir: str | Path) -> int:
+    """Fill missing per-episode records of `run` from `<run_dir>/stage_<k>/evaluation.json` (the stage
+    runner's evaluation records); a category is filled only when its records there match its episode count
+    and SR / SPL. Returns how many categories were filled."""
+    filled = 0
+    for k, stage in enumerate(run.stages, start=1):
+        missing = [c for c, r in stage.per_category.items() if r.per_episode is None]
+        path = Path(run_dir) / f"stage_{k}" / "evaluation.json"
+        if not missing or not path.is_file():
+            continue
+        try:
+            episodes = json.loads(path.read_text()).get("episodes") or []
+        except (json.JSONDecodeError, AttributeError):
+            continue
+        for category in missing:
+            result = stage.per_category[category]
+            records = EpisodeOutcomes.from_records([e for e in episodes if e.get("category") == category])
+            n = len(records.episode_id)
+            if n and n == result.episodes and abs(100.0 * sum(records.success) / n - result.sr) <= TOLERANCE \
+                    and abs(100.0 * sum(records.spl) / n - result.spl) <= TOLERANCE:
+                result.per_episode = records
+                filled += 1
+    return filled

@@ -7,17 +7,24 @@ def _f(v) -> str:
     return "-" if v is None else f"{v:5.1f}"
 
 
+def _ci(metrics: dict, key: str) -> str:
+    from continual.intervals import format_ci
+
+    return format_ci(metrics[key], metrics.get(f"{key}_ci95"))
+
+
 def format_results_table(results: dict) -> str:
-    """Per-stage SR/SPL (overall, new, old), then Avg / Last / forgetting of one run's results dict."""
+    """Per-stage SR/SPL (overall, new, old), then Avg / Last (with their 95 % intervals) / forgetting of one
+    run's results dict."""
     lines = [f"{results['arch']} / {results['method']} / {results['split']} / {results['preset']} "
              f"(seed {results['seed']})",
              f"{'stage':>5}  {'categories':<34} {'SR':>5} {'SPL':>5} {'SRnew':>5} {'SRold':>5}"]
     for s in results["stages"]:
         lines.append(f"{s['stage']:>5}  {', '.join(s['new_categories'])[:34]:<34} {_f(s['sr'])} {_f(s['spl'])} "
                      f"{_f(s.get('sr_new'))} {_f(s.get('sr_old'))}")
-    lines.append(f"  Avg  SR {_f(results['avg']['sr'])}  SPL {_f(results['avg']['spl'])}    "
-                 f"Last  SR {_f(results['last']['sr'])}  SPL {_f(results['last']['spl'])}    "
-                 f"forgetting {_f(results.get('forgetting'))}")
+    lines.append(f"  Avg  SR {_ci(results['avg'], 'sr')}  SPL {_ci(results['avg'], 'spl')}    "
+                 f"Last  SR {_ci(results['last'], 'sr')}  SPL {_ci(results['last'], 'spl')}    "
+                 f"forgetting {_f(results.get('forgetting'))}   [95 % intervals]")
     return "\n".join(lines)
 
 

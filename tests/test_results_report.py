@@ -33,11 +33,27 @@ STAGES = [
 NEW = [["bed", "chair", "plant"], ["toilet"], ["tv_monitor"], ["sofa"]]
 
 
+def episodes_of(category: str, sr: float, spl: float, n: int = 10) -> dict:
+    """Per-episode records of a cell: sr * n / 100 successes first, each with the SPL that gives `spl`."""
+    k = round(sr * n / 100)
+    assert k == pytest.approx(sr * n / 100), "made-up SR must be a whole number of successes"
+    each = 0.0 if k == 0 else spl * n / (100 * k)
+    return {"episode_id": [f"hm3d-eval-{category}-{i:02d}" for i in range(n)], "success": [1] * k + [0] * (n - k),
+            "spl": [each] * k + [0.0] * (n - k)}
+
+
 def make_run(method: str = "cnav", arch: str = "rnn", *, scale: float = 1.0, ablations: tuple[str, ...] = (),
-             seed: int = 0, split: str = "hm3d") -> RunResults:
+             seed: int = 0, split: str = "hm3d", per_episode: bool = False, episodes: int = 10,
+             cells: dict[tuple[int, str], tuple[float, float]] | None = None) -> RunResults:
+    """Made-up runs; `cells` replaces (sr, spl) of (stage index, category) after scaling; with `per_episode`
+    each cell also holds its episodes (the same ids in every run, so runs are paired)."""
     stages = []
     for k, (per_cat, new) in enumerate(zip(STAGES, NEW, strict=True), start=1):
-        results = {c: {"sr": sr * scale, "spl": spl * scale, "episodes": 10} for c, (sr, spl) in per_cat.items()}
+        values = {c: (cells or {}).get((k - 1, c), (sr * scale, spl * scale)) for c, (sr, spl) in per_cat.items()}
+        results = {c: {"sr": sr, "spl": spl, "episodes": episodes} for c, (sr, spl) in values.items()}
+        if per_episode:
+            for c, r in results.items():
+                r["per_episode"] = episodes_of(c, r["sr"], r["spl"], episodes)
         stages.append(StageResult.from_eval(k, list(per_cat), new, results, train_seconds=100.0 * k))
     return RunResults(arch=arch, method=method, split=split, preset="tiny", seed=seed, stages=stages,
                       ablations=list(ablations), stage_order=[1, 2, 3, 4], hyperparameters={"lr": 3e-4, "epochs": 2},
@@ -128,21 +144,33 @@ def _assert_png(path):
     assert pixels.ndim == 3 and pixels.shape[0] > 50 and pixels.shape[1] > 50
 
 
+def _ci(ci) -> str:
+    return f"[{ci[0]:.1f}, {ci[1]:.1f}]"
+
+
 def test_write_report(tmp_path):
+    """Every SR / SPL of the report carries the interval results.json holds (SPL ones need per-episode records:
+    this run has them)."""
     run_dir = tmp_path / "rnn__cnav__hm3d__0"
-    save_results(run_dir, make_run())
+    run = make_run(per_episode=True)
+    save_results(run_dir, run)
     report = write_report(run_dir)
     text = report.read_text()
     assert report == run_dir / "report.md"
-    for needle in ("`rnn`", "`cnav`", "`hm3d`", "`tiny`", "1 → 2 → 3 → 4", "| Avg (mean over stages) | 37.5 | 18.8 |",
-                   "| Last (final stage) | 30.0 | 15.0 |", "Forgetting: 30.0", "feature buffer 1.5 MiB",
-                   "raw replay 0 B",
+    s2, bed = run.stages[1], run.stages[0].per_category["bed"]
+    assert bed.sr_ci95 == [31.3, 83.2]  # Wilson, 6 of 10
+    for needle in ("`rnn`", "`cnav`", "`hm3d`", "`tiny`", "1 → 2 → 3 → 4",
+                   f"| Avg (mean over stages) | 37.5 {_ci(run.avg.sr_ci95)} | 18.8 {_ci(run.avg.spl_ci95)} |",
+                   f"| Last (final stage) | 30.0 {_ci(run.last.sr_ci95)} | 15.0 {_ci(run.last.spl_ci95)} |",
+                   "Forgetting: 30.0", "feature buffer 1.5 MiB", "raw replay 0 B", "Brackets: 95 % intervals",
                    "| Stage | Split stage | New categories | Seen | SR | SPL | SR new | SR old | Train time |",
-                   "| 2 | 2 | toilet | 4 | 40.0 | 20.0 | 70.0 | 30.0 | 200 s |",
+                   f"| 2 | 2 | toilet | 4 | 40.0 {_ci(s2.sr_ci95)} | 20.0 {_ci(s2.spl_ci95)} | 70.0 "
+                   f"{_ci(s2.sr_new_ci95)} | 30.0 {_ci(s2.sr_old_ci95)} | 200 s |",
                    "| Stage | bed | chair | plant | toilet | tv_monitor | sofa |",
-                   "| Stage 1 | 60.0 | 40.0 | 50.0 | - | - | - |", "sr_spl.png", "old_new.png", "sr_matrix.png",
-                   "| lr | `0.0003` |"):
+                   "| Stage 1 | 60.0 [31.3, 83.2] | 40.0 [16.8, 68.7] | 50.0 [23.7, 76.3] | - | - | - |",
+                   "sr_spl.png", "old_new.png", "sr_matrix.png", "| lr | `0.0003` |"):
         assert needle in text, needle
+    assert run.last.sr_ci95 == run.stages[-1].sr_ci95  # the same draws: Last is the final stage
     for name in ("sr_spl.png", "old_new.png", "sr_matrix.png"):
         _assert_png(run_dir / name)
 
@@ -156,7 +184,9 @@ def test_comparison_report(tmp_path):
     out = write_comparison_report(dirs, tmp_path / "grid")
     text = out.read_text()
     assert "## HM3D-RNN" in text and "## HM3D-Bev" in text and "### SR on old categories" in text
-    assert "| C-Nav w/o KD | 40.0 | 56.0 | 40.0 | 48.0 |" in text  # sr_new x 0.8
+    new_row = next(line for line in text.splitlines() if line.startswith("| C-Nav w/o KD | 40.0 ["))  # sr_new x 0.8
+    assert [c.split(" [")[0] for c in new_row.split(" | ")[1:]] == ["40.0", "56.0", "40.0", "48.0"]
+    assert "### Per seed" in text and "| C-Nav w/o KD | 0 | 30.0 [" in text  # one row per run and seed
     _assert_png(tmp_path / "grid" / "sr_spl.png")
     assert (tmp_path / "grid" / "benchmark.md").exists() and (tmp_path / "grid" / "benchmark.csv").exists()
 
@@ -176,14 +206,17 @@ def test_benchmark_markdown(grid):
     assert header.endswith("LLM Last SPL |") and len(header.split("|")) == 2 + 1 + 16
     assert [r.split("|")[1].strip() for r in rows] == ["Finetuning", "DP", "C-Nav", "C-Nav w/o KD"]
     cells = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in rows}
+    means = {label: [c.split(" ± ")[0] for c in row] for label, row in cells.items()}
     # C-Nav on rnn: mean of two seeds (scale 1.0 and 0.8): Avg SR 37.5 * 0.9, best of its column
-    assert cells["C-Nav"][:4] == ["**33.8**", "**16.9**", "**27.0**", "**13.5**"]
-    assert cells["C-Nav"][4:8] == ["**33.8**", "**16.9**", "**27.0**", "**13.5**"]  # transformer, alone
-    assert cells["Finetuning"][:4] == ["18.8", "9.4", "15.0", "7.5"]
+    assert means["C-Nav"][:4] == ["**33.8**", "**16.9**", "**27.0**", "**13.5**"]
+    assert means["C-Nav"][4:8] == ["**33.8**", "**16.9**", "**27.0**", "**13.5**"]  # transformer, alone
+    assert means["Finetuning"][:4] == ["18.8", "9.4", "15.0", "7.5"]
     assert cells["Finetuning"][4:] == ["-"] * 12
-    assert cells["DP"][8:12] == ["**26.2**", "**13.1**", "**21.0**", "**10.5**"]
-    assert cells["C-Nav w/o KD"][:4] == ["22.5", "11.2", "18.0", "9.0"]
-    assert "### HM3D (tiny preset)" in markdown and "Seeds per cell: 1-2" in markdown
+    assert means["DP"][8:12] == ["**26.2**", "**13.1**", "**21.0**", "**10.5**"]
+    assert means["C-Nav w/o KD"][:4] == ["22.5", "11.2", "18.0", "9.0"]
+    # SR cells carry an interval; SPL ones only with per-episode records, which these made-up runs lack
+    assert " ± " in cells["C-Nav"][0] and " ± " not in cells["C-Nav"][1]
+    assert "### HM3D (tiny preset)" in markdown and "Seeds per cell: 1-2" in markdown and "± 95 % interval" in markdown
 
 
 def test_benchmark_learning_order_is_its_own_row(grid):
@@ -204,6 +237,8 @@ def test_benchmark_csv_and_files(tmp_path, grid):
                                                              ("cnav", "no_kd")]
     cnav = rows[2]
     assert float(cnav["rnn_avg_sr"]) == pytest.approx(33.75) and cnav["rnn_seeds"] == "2"
+    assert float(cnav["rnn_avg_sr_ci95_low"]) < 33.75 < float(cnav["rnn_avg_sr_ci95_high"])
+    assert cnav["rnn_avg_spl_ci95_low"] == ""  # no per-episode SPL in these made-up runs
     assert float(cnav["transformer_last_spl"]) == pytest.approx(13.5)
     assert cnav["bev_avg_sr"] == "" and cnav["llm_seeds"] == "0"
     assert md_path.read_text().startswith("# Benchmark")
@@ -233,7 +268,9 @@ def test_soft_spl_stage_order_and_ablations(tmp_path):
     assert load_results(tmp_path).stages[1].per_category["sofa"].soft_spl == 40.0
     text = write_report(tmp_path).read_text()
     assert "# C-Nav w/o FP (Uniform) [order 4-2]" in text and "`4 → 2`" in text and "| Soft SPL |" in text
-    assert "| 2 | 2 | sofa | 2 | 50.0 | 20.0 | 35.0 | 50.0 | 50.0 | 1 s |" in text  # position 2, split stage 2
+    assert "| 2 | 2 | sofa | 2 | 50.0 [" in text  # position 2, split stage 2
+    row = next(line for line in text.splitlines() if line.startswith("| 2 | 2 | sofa | 2 |"))
+    assert [c.split(" [")[0] for c in row.split(" | ")[4:9]] == ["50.0", "20.0", "35.0", "50.0", "50.0"]
     assert "| 1 | 4 | toilet | 1 |" in text
 
 
@@ -256,28 +293,38 @@ def test_runner_style_records(tmp_path):
 
 
 def test_quality_bars_verdicts_and_numbers():
-    """The issue-6 bars from made-up runs: each verdict follows its threshold, missing runs say so."""
-    from continual.quality_bars import MET, NOT_MEASURED, NOT_MET, continual_bars, episode_points, format_bars
+    """The issue-6 bars from made-up runs with per-episode records on the same episodes (20 per category): each
+    verdict follows the interval of its difference, missing runs say so."""
+    from continual.intervals import FAILS, HOLDS, NOT_MEASURED, UNDECIDED
+    from continual.quality_bars import continual_bars, episode_points, format_bars
 
-    finetune = make_run("finetune", scale=0.5)  # stage 1 SR 25.0, old SR after stage 2 15.0 (> half): no forgetting
-    cnav = make_run("cnav")  # old SR after stage 4 24.0
+    def run(method, **kw):
+        return make_run(method, per_episode=True, episodes=20, **kw)
+
+    finetune = run("finetune", scale=0.5)  # stage-1 SR 25.0, old SR after stage 2 15.0: 12.5 - 15 is noise
+    cnav = run("cnav")  # old SR after stage 4 24.0
     cnav.memory = Memory(buffer_bytes=1_000, raw_replay_bytes=60_000)
-    replay = make_run("replay", scale=1.1)  # old 26.4 > cnav's
-    no_kd = make_run("cnav", ablations=("no_kd",), scale=0.9)
-    uniform = make_run("cnav", ablations=("uniform",), scale=1.0)
+    old_at_4 = {(3, c): (sr + 20, spl + 10) for c, (sr, spl) in STAGES[3].items() if c != "sofa"}
+    replay = run("replay", cells=old_at_4)  # old 44.0 after stage 4 on the same episodes: clearly above cnav
+    no_kd = run("cnav", ablations=("no_kd",), scale=0.5)  # Avg SR 18.75 vs 37.5
+    uniform = run("cnav", ablations=("uniform",))  # the same outcomes: the difference is exactly 0
     bars = {b.claim.split(" (")[0].split(":")[0]: b for b in continual_bars([finetune, cnav, replay, no_kd, uniform],
                                                                             "rnn")}
-    assert bars["finetune forgets"].status == NOT_MET and "stage-1 SR 25.0, old SR after stage 2 15.0" in \
-        bars["finetune forgets"].numbers
-    assert bars["cnav old SR at the last stage >= finetune's + 15"].status == NOT_MET  # 24.0 vs 12.0 + 15
-    assert bars["cnav old SR at the last stage >= replay's"].status == NOT_MET
-    assert "24.0 vs 26.4 after stage 4" in bars["cnav old SR at the last stage >= replay's"].numbers
-    assert bars["cnav buffer <= 1/50 of raw replay for the same p"].status == MET
-    assert bars["no_kd lowers Avg SR"].status == MET and bars["no_fr lowers Avg SR"].status == NOT_MEASURED
-    assert bars["lof sampling"].status == MET  # equal Avg SR: >= holds
-    assert episode_points(cnav, 3) == 100.0 / (10 * 5)  # 10 episodes per category, 5 old categories
-    forgetting = make_run("finetune")
-    forgetting.stages[1].sr_old = 10.0  # stage-1 SR 50.0, then 10.0 on the old categories: forgetting
-    assert continual_bars([forgetting], "rnn")[0].status == MET
+    forgets = bars["finetune forgets"]
+    assert forgets.status == UNDECIDED and forgets.difference.low < 0 < forgets.difference.high
+    assert "stage-1 SR 25.0, old SR after stage 2 15.0; difference -2.5 [" in forgets.numbers
+    margin = bars["cnav old SR at the last stage >= finetune's + 15"]  # 24.0 vs 12.0 + 15
+    assert margin.difference.value == pytest.approx(-3.0) and margin.status == UNDECIDED
+    beats_replay = bars["cnav old SR at the last stage >= replay's"]
+    assert beats_replay.status == FAILS and beats_replay.difference.high < 0
+    assert "24.0 vs 44.0 after stage 4" in beats_replay.numbers
+    assert bars["cnav buffer <= 1/50 of raw replay for the same p"].status == HOLDS
+    assert bars["no_kd lowers Avg SR"].status == HOLDS and bars["no_kd lowers Avg SR"].difference.low > 0
+    assert bars["no_fr lowers Avg SR"].status == NOT_MEASURED
+    lof = bars["lof sampling"]
+    assert lof.status == UNDECIDED and lof.difference.ci == [0.0, 0.0]  # paired: identical outcomes cancel
+    assert episode_points(cnav, 3) == 100.0 / (20 * 5)  # 20 episodes per category, 5 old categories
+    forgetting = run("finetune", cells={(1, c): (0.0, 0.0) for c in ("bed", "chair", "plant")})
+    assert continual_bars([forgetting], "rnn")[0].status == HOLDS  # stage-1 SR 50.0, then 0.0 on the old ones
     assert all(b.status == NOT_MEASURED for b in continual_bars([], "rnn"))
-    assert format_bars([cnav]).startswith("Quality bars (rnn):\n- **")
+    assert format_bars([cnav]).startswith("Quality bars (rnn; difference = ")
