@@ -1,6 +1,8 @@
 # The README's two commands: `make demo` (the main job on the tiny preset) and `make test`.
 # Both are idempotent and install what they need: a .venv (torch==2.13.0 first, then the package with
-# its dev extras) and a Vulkan device for SAPIEN (scripts/ensure_vulkan.sh).
+# its dev extras: pytest, ruff and the ray extra for the grid test) and a Vulkan device for SAPIEN
+# (scripts/ensure_vulkan.sh). The stamp is older than pyproject.toml after an edit there, so the next
+# `make` reinstalls.
 PY := .venv/bin/python
 PIP := .venv/bin/pip
 STAMP := .venv/.cnav-installed

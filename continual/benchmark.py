@@ -1,17 +1,50 @@
 """A grid of continual runs (archs x methods x seeds) and the paper-style table over them.
 
-Runs are independent, so with `workers > 1` they go to separate processes (spawned; each renders and trains
-with one thread); each run resumes on its own, so re-running the grid only does what is missing.
+Runs are independent, and there are three ways to run them. One after the other (`workers=1`). In spawned
+processes (`workers > 1`; each renders and trains with one thread), in two waves: the first run (with
+`share_first_stage`, the first method of each arch and seed) builds what the others share. Or as Ray tasks
+(`ray=True`; the optional extra `cnav-sapien[ray]`): a local Ray started on this machine, or the running
+cluster at `ray_address`. Each task is one run and asks for its CPU share (`cpus_per_run`); all are submitted
+at once, and demonstration collection and feature encoding stay shared through their folder locks
+(`cnav_sapien.fileio.directory_lock`: the first run that needs them builds them, the others wait, then load);
+with `share_first_stage` a run that adopts stage 1 waits for the task of its source. On Ray, finished runs
+(results.json and every stage done) are skipped, and a failed run is reported with its error while the others
+go on; after the table of the finished runs is written, `GridFailures` names the failed ones.
+
+Seeds are training seeds (`RunConfig.seed`); the evaluation episodes are the preset's, the same for every
+seed, so the table's intervals pair seeds and methods episode by episode (`continual.intervals`). Each run
+resumes on its own, so re-running the grid only does what is missing.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from .runner import RunConfig, prepare_run_dir, run_stages, validate
+
+RAY_ENV_PREFIXES = ("CNAV_",)
+RAY_ENV_NAMES = ("LP_NUM_THREADS", "HF_HUB_OFFLINE")
+"""environment variables the driver hands to its Ray tasks (data and cache folders, thread counts)"""
+
+
+class GridError(ValueError):
+    """A grid that cannot start (bad options, Ray asked for but not installed); one line."""
+
+
+class GridFailures(RuntimeError):
+    """Runs of a Ray grid failed; the others finished and their table is in `out_dir` (None if none finished).
+    `failures` maps each failed run's name to its error."""
+
+    def __init__(self, failures: Mapping[str, str], out_dir: Path | None) -> None:
+        self.failures, self.out_dir = dict(failures), out_dir
+        names = ", ".join(f"{name} ({error})" for name, error in self.failures.items())
+        super().__init__(f"{len(self.failures)} run{'s' if len(self.failures) > 1 else ''} failed: {names}")
 
 
 def _run_one(cfg: RunConfig) -> str:
@@ -21,6 +54,11 @@ def _run_one(cfg: RunConfig) -> str:
     torch.set_num_threads(1)
     run_stages(cfg, progress=False)
     return str(Path(cfg.out) / cfg.name())
+
+
+def _ray_task(cfg: RunConfig, *after: str) -> str:
+    """One run as a Ray task; `after` are the results of the tasks it waits for (its stage-1 source)."""
+    return _run_one(cfg)
 
 
 def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
@@ -42,19 +80,114 @@ def _share_first_stages(configs: list[RunConfig]) -> list[list[RunConfig]]:
     return [list(sources.values()), adopters]
 
 
+def run_finished(cfg: RunConfig) -> bool:
+    """Whether the run folder holds a finished run: results.json and every stage's done.json."""
+    run_dir = Path(cfg.out) / cfg.name()
+    return (run_dir / "results.json").is_file() and all(
+        (run_dir / f"stage_{k}" / "done.json").is_file() for k in range(1, len(cfg.stage_order) + 1))
+
+
+def cpu_share(cfg: RunConfig) -> float:
+    """CPUs one run keeps busy: its torch threads, evaluation workers or collection workers, whichever is most."""
+    return float(max(cfg.torch_threads, cfg.eval_workers, cfg.collect_workers))
+
+
+def import_ray() -> Any:
+    """The `ray` module, or a one-line `GridError` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise GridError("--ray needs the optional dependency ray: pip install 'cnav-sapien[ray]'") from None
+    return ray
+
+
+def _error_text(error: BaseException) -> str:
+    cause = getattr(error, "cause", None) or error  # a RayTaskError wraps the run's own exception
+    lines = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {lines[-1] if lines else ''}".rstrip(": ")
+
+
+def gather(ray: Any, tasks: Mapping[Any, str], *, after: Mapping[str, str] | None = None
+           ) -> tuple[list[str], dict[str, str]]:
+    """Wait for Ray tasks {object ref: run name} as they finish: (finished names, {failed name: error}). A
+    failure is printed when it happens and the others go on; `after` ({run: the run it waited for}) tells a
+    run that failed because its source did."""
+    pending, done, failures = list(tasks), [], {}
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        for ref in ready:
+            name = tasks[ref]
+            try:
+                ray.get(ref)
+            except Exception as e:  # any failure of one run is reported, not raised
+                source = (after or {}).get(name)
+                failures[name] = (f"its stage-1 source {source} failed" if source in failures
+                                  else _error_text(e))
+                print(f"run {name} failed: {failures[name]}", file=sys.stderr, flush=True)
+            else:
+                done.append(name)
+                print(f"run {name} finished ({len(done) + len(failures)}/{len(tasks)})", flush=True)
+    return done, failures
+
+
+def _ray_env() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k.startswith(RAY_ENV_PREFIXES) or k in RAY_ENV_NAMES}
+
+
+def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus: int | None = None,
+               cpus_per_run: float | None = None) -> dict[str, str]:
+    """Run `configs` as Ray tasks (skipping finished ones); returns {failed run: error}. Joins the cluster at
+    `address`, else uses an already started Ray, else starts a local one with `num_cpus` (default: all) and
+    stops it at the end. A config whose `first_stage_from` is another config's folder waits for that task."""
+    ray = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        where = {"address": address} if address else {"num_cpus": num_cpus or os.cpu_count()}
+        ray.init(**where, include_dashboard=False, runtime_env={"env_vars": _ray_env()})
+    try:
+        task = ray.remote(_ray_task)
+        refs: dict[str, Any] = {}
+        after: dict[str, str] = {}
+        for cfg in configs:
+            name = cfg.name()
+            if run_finished(cfg):
+                print(f"skip {name}: finished")
+                continue
+            source = Path(cfg.first_stage_from).name if cfg.first_stage_from else None
+            waits = [refs[source]] if source in refs else []
+            if waits:
+                after[name] = source
+            refs[name] = task.options(num_cpus=cpus_per_run or cpu_share(cfg), max_retries=0,
+                                      name=name).remote(cfg, *waits)
+        _, failures = gather(ray, {ref: name for name, ref in refs.items()}, after=after)
+    finally:
+        if started:
+            ray.shutdown()
+    return failures
+
+
 def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
                   seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
-                  base: RunConfig | None = None, share_first_stage: bool = False) -> Path:
+                  base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
+                  ray_address: str | None = None, ray_cpus: int | None = None,
+                  cpus_per_run: float | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
     comparison.md, sr_spl.png). A method entry may carry cnav ablations (`"cnav:no_kd"`, see `parse_method`);
     `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
     skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
-    first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first."""
+    first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
+    `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
+    `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written."""
     from .report import write_comparison_report
     from .strategies import StrategyError
 
+    use_ray = ray or ray_address is not None
     if workers < 1:
-        raise ValueError(f"workers must be >= 1 (got {workers})")
+        raise GridError(f"workers must be >= 1 (got {workers})")
+    if use_ray and workers > 1:
+        raise GridError("give --workers or --ray, not both (Ray schedules the runs on its CPUs)")
+    if use_ray:
+        import_ray()  # the one-line error before any work
     base = base or RunConfig()
     configs = []
     for arch in archs:
@@ -74,14 +207,22 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
     waves = _share_first_stages(configs) if share_first_stage else [configs[:1], configs[1:]]
-    for wave in waves:  # the first wave builds what later ones share (demos, features, first stages)
-        if workers == 1 or len(wave) < 2:
-            for cfg in wave:
-                _run_one(cfg)
-        else:
-            with mp.get_context("spawn").Pool(workers) as pool:
-                pool.map(_run_one, wave)
-    run_dirs = [str(Path(c.out) / c.name()) for c in configs]  # table rows in the grid's order
+    failures: dict[str, str] = {}
+    if use_ray:
+        failures = run_on_ray([cfg for wave in waves for cfg in wave], address=ray_address, num_cpus=ray_cpus,
+                              cpus_per_run=cpus_per_run)
+    else:
+        for wave in waves:  # the first wave builds what later ones share (demos, features, first stages)
+            if workers == 1 or len(wave) < 2:
+                for cfg in wave:
+                    _run_one(cfg)
+            else:
+                with mp.get_context("spawn").Pool(workers) as pool:
+                    pool.map(_run_one, wave)
+    run_dirs = [Path(c.out) / c.name() for c in configs if c.name() not in failures]  # rows in the grid's order
     out_dir = Path(out) / f"benchmark__{split}__{preset}"
-    write_comparison_report([Path(d) for d in run_dirs], out_dir)
+    if run_dirs:
+        write_comparison_report(run_dirs, out_dir)
+    if failures:
+        raise GridFailures(failures, out_dir if run_dirs else None)
     return out_dir

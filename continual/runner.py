@@ -246,13 +246,16 @@ def feature_cache_dir(cfg: RunConfig, stage: int, backbones_id: str) -> Path:
 def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
     """Demonstrations of `stage` (collected if missing) encoded by `backbones` (cached)."""
     from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
-    from cnav_sapien.demos import collect_stage, load_stage
+    from cnav_sapien.demos import DemoError, collect_stage, load_stage
 
     demo_args = dict(noise=cfg.demo_noise, expert=cfg.demo_expert)
     try:
         demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
     except FileNotFoundError:
-        collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
+        try:
+            collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
+        except DemoError:  # a run of another seed collected the stage while this one waited for the folder's
+            pass  # lock: use its demonstrations, as a run started after it does (load_stage checks them)
         demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
     cache_dir = feature_cache_dir(cfg, stage, backbone_id(backbones))
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
