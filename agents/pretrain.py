@@ -22,7 +22,10 @@ SMALL_BACKBONES_DIR = repo_root() / "assets" / "backbones"
 """the project's small CNNs (RGB and depth), pretrained on rendered frames"""
 EFFICIENTNET_BACKBONES_DIR = repo_root() / "assets" / "backbones_efficientnet"
 """ImageNet EfficientNet-Lite0 for RGB (weights from its PyPI package) with the small depth CNN"""
-DEFAULT_BACKBONES_DIR = SMALL_BACKBONES_DIR
+DEFAULT_BACKBONES_DIR = EFFICIENTNET_BACKBONES_DIR
+"""what `--backbones` defaults to: EfficientNet-Lite0 (RGB) + the small depth CNN, chosen by the probe (eval-house
+AUROC 0.803 vs 0.737) and stage-1 SR (docs/experiments/2026-12-18-efficientnet-stage1.md); the small CNNs stay
+selectable with `--backbones assets/backbones`"""
 
 
 class FrameDataset(Dataset):

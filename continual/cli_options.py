@@ -43,7 +43,8 @@ class DemoOptions:
 @dataclass
 class TrainingOptions:
     backbones: str | None = None
-    """folder of backbone weights (default: the shipped assets/backbones)"""
+    """folder of backbone weights (default: assets/backbones_efficientnet, EfficientNet-Lite0 + the small depth CNN;
+    the small CNNs: assets/backbones)"""
     length_buckets: int = 0
     """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
     with long-tailed lengths such as the searching expert's"""

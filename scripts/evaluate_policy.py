@@ -25,7 +25,8 @@ class Args(DecodingOptions):
     arch: str | None = None
     """refuse a checkpoint of another arch (rnn, transformer, bev, llm)"""
     backbones: Path | None = None
-    """frozen backbone folder (weights.pt + manifest.json); default: the shipped assets/backbones/"""
+    """frozen backbone folder (manifest.json + weights); default: assets/backbones_efficientnet (the small CNNs:
+    assets/backbones)"""
     split: str = "hm3d"
     """category split: hm3d or mp3d"""
     preset: str = "tiny"

@@ -31,7 +31,7 @@ class Args(DemoOptions):
     preset: str = "small"
     """tiny, small, paper"""
     backbones: str | None = None
-    """folder of the backbone weights the checkpoint was trained on (default: the shipped assets/backbones)"""
+    """folder of the backbone weights the checkpoint was trained on (default: assets/backbones_efficientnet)"""
     limit: int | None = None
     """score only the first this many trajectories"""
     batch_size: int = 32
