@@ -94,14 +94,17 @@ def test_sampled_decoding_is_part_of_the_identity_and_greedy_leaves_none(finishe
 
 def test_resume_with_other_backbones_is_refused(finished_run):
     """The identity says `backbones: null` (the default); the recorded backbone id catches changed weights."""
+    from agents.pretrain import default_backbones
+
     cfg, _, _ = finished_run
     config_path = tmp_run_dir(cfg) / "config.json"
     saved = config_path.read_text()
     stored = json.loads(saved)
-    assert stored["backbones_id"].startswith("small-")
+    kind = default_backbones().kind
+    assert stored["backbones_id"].startswith(f"{kind}-")
     try:
-        config_path.write_text(json.dumps({**stored, "backbones_id": "small-000000000000"}))
-        with pytest.raises(RunError, match="was trained with backbones small-000000000000, not small-"):
+        config_path.write_text(json.dumps({**stored, "backbones_id": f"{kind}-000000000000"}))
+        with pytest.raises(RunError, match=f"was trained with backbones {kind}-000000000000, not {kind}-"):
             run_stages(cfg, progress=False)
     finally:
         config_path.write_text(saved)
