@@ -555,10 +555,7 @@ def holdout_split(cfg: RunConfig, stage: int, data: FeatureStageData, houses: in
     held = set(seeds[-houses:])
     held_ids = [t for t, h in house_of.items() if h in held]
     train_ids = [t for t, h in house_of.items() if h not in held]
-    kwargs = dict(with_bev=data.with_bev, seed=cfg.seed + stage, random_start=cfg.random_start,
-                  length_buckets=cfg.length_buckets)
-    return (FeatureStageData(data.cache, traj_ids=train_ids, **kwargs),
-            FeatureStageData(data.cache, traj_ids=held_ids, **kwargs), sorted(held))
+    return data.subset(train_ids), data.subset(held_ids), sorted(held)
 
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:

@@ -34,10 +34,12 @@ def wilson_interval(successes: int, n: int, level: float = 0.95) -> list[float]:
 
 
 def outcomes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
-    """successes, false stops (stop called away from the goal), time-outs (never stopped)."""
-    return {"success": sum(bool(e["success"]) for e in episodes),
-            "false_stop": sum(bool(e["called_stop"]) and not e["success"] for e in episodes),
-            "timeout": sum(not e["called_stop"] and not e["success"] for e in episodes)}
+    """successes, false stops (stop called away from the goal), time-outs (never stopped) of JSON episode
+    records, as `continual.evaluate.outcome_counts` counts them."""
+    from .evaluate import EpisodeRecord, outcome_counts
+
+    counts = outcome_counts([EpisodeRecord(**e) for e in episodes])
+    return {k: counts[k] for k in ("success", "false_stop", "timeout")}
 
 
 def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, seed: int, house_range: str,

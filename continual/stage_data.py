@@ -40,6 +40,9 @@ class FeatureStageData:
         self.random_start = random_start  # see TrajectoryBatches: only this stage's own batches are cropped
         self.length_buckets = length_buckets  # see TrajectoryBatches
         self.generator = torch.Generator().manual_seed(seed)
+        self._has_extra = bool(extra)
+        self._options = dict(with_bev=with_bev, seed=seed, max_len=max_len, random_start=random_start,
+                             length_buckets=length_buckets)
         keep = None if traj_ids is None else set(traj_ids)
         own = [i for i, t in enumerate(cache.trajectories) if keep is None or t["traj_id"] in keep]
         self._trajectories = [self._load(cache, i) for i in own]
@@ -55,6 +58,12 @@ class FeatureStageData:
             out[key] = value.float() if value.dtype == torch.float16 else value
         n = td.shape[0] if self.max_len is None else min(td.shape[0], self.max_len)
         return TensorDict(out, batch_size=[td.shape[0]])[:n]
+
+    def subset(self, traj_ids: Collection[int]) -> FeatureStageData:
+        """The same stage's trajectories with these ids only, with the same options (a held-out split)."""
+        if self.previous or self._has_extra:
+            raise ValueError("subset() takes a stage's own demonstrations only (no previous stages or extra caches)")
+        return FeatureStageData(self.cache, traj_ids=traj_ids, **self._options)
 
     def __len__(self) -> int:
         return len(self._trajectories)
