@@ -246,7 +246,8 @@ class _PooledTrunk(nn.Module):
 class EfficientNetRGB(nn.Module):
     """uint8 RGB [N, H, W, 3] -> [N, out_dim]: ImageNet-normalised, Lite0's map after `config.layer`, pooled.
 
-    `runtime`: see `RUNTIMES`; the features do not depend on it beyond 1e-4 (checked on the first batch), so it
+    `runtime`: see `RUNTIMES`; the features do not depend on it beyond 1e-4 (checked on a seeded random batch
+    when the runtime is picked), so it
     is not part of the layout (`config`) nor of the backbone id. With torch the trunk runs channels-last (three
     times faster on one CPU thread than channels-first, same numbers to 1e-5).
     """

@@ -3,8 +3,9 @@
 Why: the RGB backbone runs on every rendered frame, in demonstration encoding and in every closed-loop
 evaluation step. Measured on this machine (`scripts/bench_encode.py`): torch channels-last encodes
 EfficientNet-Lite0's 15-block trunk at 128 px on one thread slower than lavapipe renders, onnxruntime about
-three times faster than torch, with outputs within 1e-4 of torch's on the same inputs (checked here on the
-first batch of every session: `OnnxTrunk.verify`, and by `tests/test_onnx_trunk.py`).
+three times faster than torch, with outputs within 1e-4 of torch's on the same inputs (checked by `OnnxTrunk.verify`
+on the first batch it runs, or earlier by its owner: `EfficientNetRGB` checks a seeded random batch when it picks
+the runtime; and by `tests/test_onnx_trunk.py`).
 
 The network is exported once (torch's TorchScript-based exporter, opset 17, dynamic batch) into the asset
 cache (`cnav_sapien.assets.cache_root() / "onnx"`), keyed by a digest of its state dict, its configuration and
