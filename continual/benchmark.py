@@ -23,6 +23,7 @@ import os
 import sys
 from collections.abc import Mapping
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -47,23 +48,34 @@ class GridFailures(RuntimeError):
         super().__init__(f"{len(self.failures)} run{'s' if len(self.failures) > 1 else ''} failed: {names}")
 
 
-def _run_one(cfg: RunConfig) -> str:
+def _run_one(cfg: RunConfig, strategies: Mapping[str, str] | None = None) -> str:
+    """One run in this process; `strategies` ({method: "module:Class"}, `worker_import_paths`) are the
+    strategies registered at run time in the driver, which a spawned worker or a Ray task imports first."""
+    from .strategies import import_strategies
+
     os.environ.setdefault("LP_NUM_THREADS", "1")
     import torch
 
+    import_strategies(dict(strategies or {}))
     torch.set_num_threads(1)
     run_stages(cfg, progress=False)
     return str(Path(cfg.out) / cfg.name())
 
 
-def _ray_task(cfg: RunConfig, *after: str) -> str:
+def _ray_task(cfg: RunConfig, strategies: Mapping[str, str], *after: str) -> str:
     """One run as a Ray task; `after` are the results of the tasks it waits for (its stage-1 source)."""
-    return _run_one(cfg)
+    return _run_one(cfg, strategies)
 
 
 def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
-    """A grid entry: "cnav" or "cnav:no_kd,uniform" (method, then its ablations after a colon)."""
+    """A grid entry: "cnav" or "cnav:no_kd,uniform" (method, then its ablations after a colon), or an
+    out-of-tree strategy "package.module:Class" (no ablations; told apart by the text before the colon not
+    being a method name)."""
+    from .strategies import available_methods
+
     method, _, ablations = entry.partition(":")
+    if ablations and method.strip() not in available_methods():
+        return entry.strip(), ()
     return method.strip(), tuple(a.strip() for a in ablations.split(",") if a.strip())
 
 
@@ -138,7 +150,11 @@ def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus
                cpus_per_run: float | None = None) -> dict[str, str]:
     """Run `configs` as Ray tasks (skipping finished ones); returns {failed run: error}. Joins the cluster at
     `address`, else uses an already started Ray, else starts a local one with `num_cpus` (default: all) and
-    stops it at the end. A config whose `first_stage_from` is another config's folder waits for that task."""
+    stops it at the end. A config whose `first_stage_from` is another config's folder waits for that task.
+    A strategy registered at run time must be importable on every node (`worker_import_paths`)."""
+    from .strategies import worker_import_paths
+
+    strategies = worker_import_paths(cfg.method for cfg in configs)
     ray = import_ray()
     started = not ray.is_initialized()
     if started:
@@ -158,7 +174,7 @@ def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus
             if waits:
                 after[name] = source
             refs[name] = task.options(num_cpus=cpus_per_run or cpu_share(cfg), max_retries=0,
-                                      name=name).remote(cfg, *waits)
+                                      name=name).remote(cfg, strategies, *waits)
         _, failures = gather(ray, {ref: name for name, ref in refs.items()}, after=after)
     finally:
         if started:
@@ -172,14 +188,16 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                   ray_address: str | None = None, ray_cpus: int | None = None,
                   cpus_per_run: float | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
-    comparison.md, sr_spl.png). A method entry may carry cnav ablations (`"cnav:no_kd"`, see `parse_method`);
+    comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
+    or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
+    `parse_method`); worker processes and Ray tasks import the strategies registered here at run time;
     `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
     skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
     first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
     `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
     `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written."""
     from .report import write_comparison_report
-    from .strategies import StrategyError
+    from .strategies import StrategyError, worker_import_paths
 
     use_ray = ray or ray_address is not None
     if workers < 1:
@@ -212,13 +230,14 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
         failures = run_on_ray([cfg for wave in waves for cfg in wave], address=ray_address, num_cpus=ray_cpus,
                               cpus_per_run=cpus_per_run)
     else:
+        strategies = worker_import_paths(cfg.method for cfg in configs) if workers > 1 else {}
         for wave in waves:  # the first wave builds what later ones share (demos, features, first stages)
             if workers == 1 or len(wave) < 2:
                 for cfg in wave:
                     _run_one(cfg)
             else:
                 with mp.get_context("spawn").Pool(workers) as pool:
-                    pool.map(_run_one, wave)
+                    pool.map(partial(_run_one, strategies=strategies), wave)
     run_dirs = [Path(c.out) / c.name() for c in configs if c.name() not in failures]  # rows in the grid's order
     out_dir = Path(out) / f"benchmark__{split}__{preset}"
     if run_dirs:

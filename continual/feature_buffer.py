@@ -399,7 +399,7 @@ class FeatureBuffer(TensorDictReplayBuffer):
         scratch_dir (str or Path, optional): directory of the memory-mapped storage. Defaults to a
             temporary directory removed at exit.
         selector (str or KeyframeSelector, optional): keyframe selector. Defaults to ``"lof"`` (LOF > 1,
-            ``k = 20``).
+            ``k = 20``, at most 50 % of each trajectory: the paper's settings).
         within (str, optional): ``"frame"`` or ``"trajectory"``, see :class:`ClassBalancedSampler`.
             Defaults to ``"frame"``.
         selection_key (str, optional): entry the selector reads. Defaults to ``"selection_features"``.

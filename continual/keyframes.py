@@ -227,13 +227,14 @@ class UniformSelector(KeyframeSelector):
 
 
 class LOFSelector(KeyframeSelector):
-    """Keep the frames with LOF above a threshold (C-Nav's adaptive experience selection).
+    """Keep the frames with LOF above a threshold, at most half of each trajectory (C-Nav's adaptive
+    experience selection with the paper's settings: ``k = 20``, LOF > 1, 50 % of each trajectory).
 
     Keyword Args:
         k (int, optional): LOF neighbourhood size. Defaults to 20.
         threshold (float, optional): keep frames with LOF strictly above it. Defaults to 1.0.
         max_ratio (float, optional): cap the selection at this retention ratio, highest LOF first.
-            Defaults to ``None`` (no cap).
+            Defaults to 0.5 (the paper's keyframe ratio); ``None`` keeps every frame above the threshold.
 
     Examples:
         >>> import torch
@@ -250,7 +251,7 @@ class LOFSelector(KeyframeSelector):
         *,
         k: int = DEFAULT_LOF_K,
         threshold: float = DEFAULT_LOF_THRESHOLD,
-        max_ratio: float | None = None,
+        max_ratio: float | None = DEFAULT_KEYFRAME_RATIO,
     ) -> None:
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
@@ -307,8 +308,10 @@ def make_selector(name: str, **kwargs: Any) -> KeyframeSelector:
 
     Examples:
         >>> from continual.keyframes import make_selector
-        >>> make_selector("lof", max_ratio=0.5)
+        >>> make_selector("lof")  # the paper's settings
         LOFSelector(k=20, threshold=1.0, max_ratio=0.5)
+        >>> make_selector("lof", max_ratio=None)  # every frame with LOF > 1
+        LOFSelector(k=20, threshold=1.0, max_ratio=None)
         >>> make_selector("x")
         Traceback (most recent call last):
         ...

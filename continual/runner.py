@@ -32,7 +32,7 @@ from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
 from .evaluate import check_decoding
 from .stage_data import FeatureStageData
-from .strategies import load_strategy, make_strategy, parse_ablations
+from .strategies import load_strategy, make_strategy, parse_ablations, resolve_method
 
 FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
 
@@ -46,7 +46,7 @@ class RunConfig:
     """One continual experiment. Everything that changes results is here and in `config.json`."""
 
     arch: str = "llm"
-    method: str = "cnav"
+    method: str = "cnav"  # a registered method (continual.strategies.available_methods) or "package.module:Class"
     ablations: tuple[str, ...] = ()
     split: str = "hm3d"
     preset: str = "tiny"
@@ -156,6 +156,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_training_options(cfg)
     cfg.stage_order = check_stage_order(cfg.stage_order)
     cfg.ablations = parse_ablations(cfg.ablations)
+    cfg.method = resolve_method(cfg.method)  # "package.module:Class" -> its registered name
     if cfg.ablations and cfg.method != "cnav":
         raise RunError(f"ablations {list(cfg.ablations)} only apply to method 'cnav' (got {cfg.method!r})")
     if cfg.batch_size is not None and cfg.batch_size < 1:

@@ -26,7 +26,7 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
     """decoders to run"""
     methods: tuple[str, ...] = ("finetune", "lora", "lwf", "merge", "replay", "cnav")
     """continual methods to run (rnn + lora is skipped: the paper reports none); cnav ablations after a colon,
-    e.g. cnav:no_kd cnav:uniform"""
+    e.g. cnav:no_kd cnav:uniform; strategies of other packages by entry point name or package.module:Class"""
     split: str = "hm3d"
     """category split"""
     preset: str = "small"

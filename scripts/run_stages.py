@@ -3,6 +3,7 @@
     python scripts/run_stages.py --arch llm                       # C-Nav, hm3d split, tiny preset
     python scripts/run_stages.py --arch transformer --method finetune --preset small
     python scripts/run_stages.py --arch rnn --method cnav --ablation no_kd --stage-order 4 3 2 1
+    python scripts/run_stages.py --arch bev --method my_project.strategies:AnchorStrategy   # your own strategy
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
     arch: str = "llm"
     """decoder: rnn, transformer, bev, llm"""
     method: str = "cnav"
-    """finetune, lora, lwf, merge, replay, cnav, joint"""
+    """finetune, lora, lwf, merge, replay, cnav, joint, a strategy installed in the entry point group
+    cnav_sapien.strategies, or package.module:Class (docs/continual.md, "Write your own strategy")"""
     ablation: tuple[str, ...] = ()
     """C-Nav ablations: no_kd, no_fr, full, uniform, lof, cluster, frozen_encoder"""
     split: str = "hm3d"

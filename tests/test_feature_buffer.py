@@ -69,7 +69,7 @@ def test_writer_stores_lof_keyframes_only(tmp_path):
     total = 0
     for traj in trajs:
         tid = int(traj["traj_id"][0])
-        expected = select_keyframes(traj["selection_features"])
+        expected = select_keyframes(traj["selection_features"], max_ratio=0.5)  # the default cap
         rows = data[data["traj_id"] == tid]
         assert rows["t"].tolist() == expected.tolist()
         torch.testing.assert_close(rows["features"], traj["features"][expected])
@@ -84,7 +84,7 @@ def test_extend_returns_slot_or_minus_one(tmp_path):
     buffer = FeatureBuffer(max_size=100, scratch_dir=tmp_path / "s")
     traj = make_traj(0, 40, category=1)
     index = buffer.extend(traj)
-    keep = select_keyframes(traj["selection_features"])
+    keep = select_keyframes(traj["selection_features"], max_ratio=0.5)
     assert index.shape == (40,)
     assert torch.equal(torch.nonzero(index >= 0).squeeze(1), keep)
     assert index[keep].tolist() == list(range(keep.numel()))

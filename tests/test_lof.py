@@ -54,6 +54,7 @@ def test_defaults_match_paper_constants():
     assert lof.DEFAULT_LOF_THRESHOLD == PAPER.lof_threshold
     assert lof.DEFAULT_KEYFRAME_RATIO == PAPER.keyframe_ratio
     assert LOFSelector().k == PAPER.lof_k and LOFSelector().threshold == PAPER.lof_threshold
+    assert LOFSelector().max_ratio == PAPER.keyframe_ratio  # "samples 50 % of each trajectory" (appendix)
     assert UniformSelector().ratio == ClusterSelector().ratio == PAPER.keyframe_ratio
 
 
@@ -205,8 +206,25 @@ def test_uniform_example_spacing():
 
 def test_lof_selector_is_select_keyframes():
     features = random_features(90, 16)
-    assert torch.equal(LOFSelector()(features), select_keyframes(features))
+    assert torch.equal(LOFSelector()(features), select_keyframes(features, max_ratio=0.5))
+    assert torch.equal(LOFSelector(max_ratio=None)(features), select_keyframes(features))
     assert torch.equal(LOFSelector(k=5, max_ratio=0.1)(features), select_keyframes(features, 5, max_ratio=0.1))
+
+
+def test_the_default_lof_selector_keeps_at_most_half_of_each_trajectory():
+    """`selector="lof"` is the paper's selection, LOF > 1 capped at 50 %: on random features LOF > 1 alone
+    keeps more than half of the frames (the cap binds), with it exactly half."""
+    from cnav_sapien.constants import PAPER
+    from continual.feature_buffer import FeatureBuffer
+
+    kept, uncapped = [], []
+    for seed in range(4):
+        features = random_features(120, 32, seed=seed)
+        kept.append(make_selector("lof")(features).numel())
+        uncapped.append(make_selector("lof", max_ratio=None)(features).numel())
+    assert sum(uncapped) > 0.5 * 4 * 120 and kept == [int(PAPER.keyframe_ratio * 120)] * 4
+    buffer = FeatureBuffer(max_size=1000)
+    assert buffer.writer.selector.state_dict() == {"k": 20, "threshold": 1.0, "max_ratio": 0.5}
 
 
 @pytest.mark.parametrize("length", [3, 10, 64, 200])

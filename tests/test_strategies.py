@@ -16,10 +16,10 @@ from agents.synthetic import toy_batch
 from cnav_sapien.constants import PAPER
 from continual.strategies import (
     ABLATIONS,
-    METHODS,
     CNavStrategy,
     InMemoryStageData,
     StrategyError,
+    available_methods,
     collate_trajectories,
     feature_distillation_loss,
     feature_replay_loss,
@@ -387,7 +387,7 @@ def _assert_same_state(a, b, path="state"):
         assert a == b, path
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", available_methods())  # installed plug-ins too
 def test_each_method_trains_checkpoints_and_resumes(method, tmp_path):
     arch = "transformer"
     stages = make_stages(arch)
@@ -413,7 +413,7 @@ def test_each_method_trains_checkpoints_and_resumes(method, tmp_path):
     assert resumed.completed == [0, 1]
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", available_methods())
 def test_first_stage_of_every_method_is_plain_bc(method):
     """The claim behind `--first-stage-from`: a strategy whose `first_stage_is_plain_bc()` is true trains
     stage 0 to bitwise the weights of plain BC (same seed, same data); LoRA without first_stage_full does not."""

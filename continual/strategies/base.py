@@ -41,6 +41,9 @@ from cnav_sapien.fileio import replace_directory
 
 STATE_FORMAT = "cnav-strategy/1"
 MEMORY_KINDS: tuple[str, ...] = ("buffer", "raw_replay")
+_RENAMED_HOOKS = {"_before_stage": "prepare_stage", "_after_stage": "finish_stage", "_extra_state": "extra_state",
+                  "_load_extra_state": "load_extra_state"}
+"""hooks of earlier versions: a subclass that still defines one would silently never be called"""
 
 
 class StrategyError(ValueError):
@@ -291,11 +294,19 @@ def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 class Strategy:
     """Base class of the continual-learning methods: hooks around `agents.bc.train_bc` and a persistent state.
 
-    Subclasses set `name` (their key in `continual.strategies.METHODS`), take keyword-only constructor
-    arguments stored as attributes of the same name (`options()` reads them back, `save` records them), and
-    override the private hooks `_before_stage`, `_after_stage`, and where needed `extra_loss`,
-    `training_batches`, `memory_bytes`, `_extra_state` / `_load_extra_state`. The public hooks check the
-    stage order: stage k may start only after stages 0 .. k-1 completed (a resumed strategy knows which).
+    A subclass sets `name` (the name it is registered under, `continual.strategies.register_strategy`), takes
+    keyword-only constructor arguments stored as attributes of the same name (`options()` reads them back,
+    `save` records them, `load_strategy` rebuilds the strategy from them; always accept `seed` and call
+    `super().__init__(seed=seed)`), and overrides the hooks it needs:
+
+    * `prepare_stage` (called by `before_stage`) and `finish_stage` (called by `after_stage`);
+    * `extra_loss`, `training_batches` (every step, every epoch);
+    * `memory_bytes` with `memory_kind`, `extra_state` / `load_extra_state` (what must survive a resume);
+    * `first_stage_is_plain_bc` when its stage 0 is not plain behaviour cloning.
+
+    The runner calls only the public methods `before_stage`, `training_batches`, `extra_loss`, `after_stage`,
+    `save` / `load`; `before_stage` and `after_stage` check the stage order (stage k may start only after
+    stages 0 .. k-1 completed; a resumed strategy knows which) around the subclass hooks.
     """
 
     name: ClassVar[str] = ""
@@ -305,6 +316,12 @@ class Strategy:
     """True when `training_batches` reads `stage_data.previous` (a `CumulativeStageData`)"""
     resume_free_options: ClassVar[tuple[str, ...]] = ("scratch_dir",)
     """options that may differ between the saved state and the strategy loading it (paths)"""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        renamed = [f"{old} (now {new})" for old, new in _RENAMED_HOOKS.items() if old in vars(cls)]
+        if renamed:
+            raise StrategyError(f"{cls.__name__} overrides hooks that were renamed: {', '.join(renamed)}")
 
     def __init__(self, *, seed: int = 0) -> None:
         self.seed = seed
@@ -323,37 +340,56 @@ class Strategy:
         if stage_index != expected:
             raise StrategyError(f"before_stage({stage_index}) but the {self.name} strategy has completed stages "
                                 f"{self.completed} (expected stage {expected})")
-        self._before_stage(stage_index, policy, stage_data)
+        self.prepare_stage(stage_index, policy, stage_data)
         self.active_stage = stage_index
 
     def training_batches(self, stage_data: StageData, batch_size: int) -> SizedBatches:
-        """One epoch of training batches (default: the stage's own `stage_data.batches(batch_size)`)."""
+        """Hook: one epoch of training batches, a sized iterable of `[B, T]` batches, asked for once per epoch
+        (default: the stage's own `stage_data.batches(batch_size)`; `uses_previous_stages` for more)."""
         return stage_data.batches(batch_size)
 
     def extra_loss(self, policy: NavPolicy, batch: Mapping[str, torch.Tensor], out: dict
                    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """The method's term added to the BC loss in `train_bc` (default: none)."""
+        """Hook: the method's term added to the BC loss at every training step, with the numbers to log;
+        `out` is `policy(batch)` (`features`, `logits`). Default: zero and nothing logged."""
         return out["logits"].new_zeros(()), {}
 
     def after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         """Finish stage `stage_index`: leave `policy` a plain NavPolicy and update what the method keeps."""
         if self.active_stage != stage_index:
             raise StrategyError(f"after_stage({stage_index}) but the running stage is {self.active_stage}")
-        self._after_stage(stage_index, policy, stage_data)
+        self.finish_stage(stage_index, policy, stage_data)
         self.active_stage = None
         self.completed.append(stage_index)
 
-    def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
-        """Subclass hook of `before_stage`."""
+    def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+        """Hook: called by `before_stage` once the stage order is checked, before stage `stage_index`
+        (0-based) trains on `stage_data`; the default does nothing.
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
-        """Subclass hook of `after_stage`."""
+        May change `policy` in place (inject adapters, freeze parameters: `after_stage` must undo what is
+        not a plain NavPolicy) and the strategy's own attributes (snapshot a teacher from `policy`, which after
+        a resume is the previous stage's checkpoint). Must not change `stage_data`.
+        """
+
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+        """Hook: called by `after_stage` once stage `stage_index` has trained, before the stage counts as
+        completed and the runner evaluates and saves `policy` and the strategy; the default does nothing.
+
+        May change `policy`'s weights (merge, fold adapters) and must leave it a plain NavPolicy of the same
+        architecture (the checkpoint is loaded without the strategy); may fill what the method keeps
+        (buffers, stored trajectories: read `stage_data.iter_trajectories()`, sample with `self.generator`)
+        and drop what it held only while training (teachers).
+        """
 
     def first_stage_is_plain_bc(self) -> bool:
-        """Whether stage 0 trains exactly plain behaviour cloning (no teacher, buffer, adapter or frozen part:
-        the stage's own batches and no extra loss), so that a run may adopt another run's first stage
-        (`continual.runner.adopt_first_stage`). True for every method here but LoRA without
-        `first_stage_full`; a subclass that changes stage 0 must override it."""
+        """Hook: whether stage 0 trains exactly plain behaviour cloning (no teacher, buffer, adapter or frozen
+        part: the stage's own batches and no extra loss), so that a run may adopt another run's first stage
+        (`RunConfig.first_stage_from`, `first_stage_policy`, the benchmark's `share_first_stage`): the runner
+        then skips training stage 0 and calls `before_stage(0)` / `after_stage(0)` on the adopted policy, so
+        `finish_stage` still fills what the method keeps. True for every method here but LoRA without
+        `first_stage_full`; a subclass that changes what stage 0 trains must return False (adoption is then
+        refused with one line). `tests/test_strategies.py::test_first_stage_of_every_method_is_plain_bc`
+        checks the claim bitwise for every registered method."""
         return True
 
     # ---- memory report -------------------------------------------------------------------------------
@@ -384,7 +420,7 @@ class Strategy:
             raise StrategyError(f"state_dict() during stage {self.active_stage}: checkpoint after after_stage")
         return {"format": STATE_FORMAT, "method": self.name, "options": self.options(),
                 "completed": list(self.completed), "model_bytes": self._model_bytes,
-                "generator": self.generator.get_state(), **self._extra_state()}
+                "generator": self.generator.get_state(), **self.extra_state()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         if state.get("format") != STATE_FORMAT:
@@ -401,13 +437,16 @@ class Strategy:
         self.active_stage = None
         self._model_bytes = int(state["model_bytes"])
         self.generator.set_state(state["generator"])
-        self._load_extra_state(state)
+        self.load_extra_state(state)
 
-    def _extra_state(self) -> dict[str, Any]:
+    def extra_state(self) -> dict[str, Any]:
+        """Hook: what `state_dict` saves besides the options, completed stages and generator (buffers, stored
+        trajectories), as tensors, lists, numbers and strings that `torch.load(weights_only=True)` reads
+        back; keys other than those of `Strategy.state_dict`. The default: nothing."""
         return {}
 
-    def _load_extra_state(self, state: Mapping[str, Any]) -> None:
-        pass
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        """Hook: restore what `extra_state` saved, from the whole `state`; the default does nothing."""
 
     def save(self, directory: str | Path) -> Path:
         """Write `strategy.json` (method, options, completed stages, memory) and `state.pt` into `directory`,

@@ -186,7 +186,7 @@ class CNavStrategy(Strategy):
         return tuple(names)
 
     # ---- hooks ---------------------------------------------------------------------------------------
-    def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.teacher = None
         if stage_index == 0:
             return
@@ -222,7 +222,7 @@ class CNavStrategy(Strategy):
         max_len = self.replay_max_len or getattr(policy.decoder, "max_len", None)
         return self.buffer.sample_sequences(self.replay_batch_size or batch_size, max_len=max_len)
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.teacher = None
         for name, parameter in policy.encoder.named_parameters():
             if name in self._encoder_requires_grad:
@@ -303,7 +303,7 @@ class CNavStrategy(Strategy):
         return self.buffer.nbytes() if self.buffer is not None else 0
 
     # ---- state ---------------------------------------------------------------------------------------
-    def _extra_state(self) -> dict[str, Any]:
+    def extra_state(self) -> dict[str, Any]:
         entries = self._entries()
         writer = self.buffer.writer if self.buffer is not None else None
         return {
@@ -313,7 +313,7 @@ class CNavStrategy(Strategy):
             "next_traj_id": self._next_traj_id,
         }
 
-    def _load_extra_state(self, state: Mapping[str, Any]) -> None:
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
         self._next_traj_id = int(state["next_traj_id"])
         self.buffer_generator.set_state(state["buffer_generator"])
         self.buffer = None

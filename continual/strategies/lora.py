@@ -89,7 +89,7 @@ class LoRAStrategy(Strategy):
         """Stage 0 is plain BC only when it trains the whole model (`first_stage_full`), without adapters."""
         return self.first_stage_full
 
-    def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         check_lora_arch(policy.arch)
         if stage_index == 0 and self.first_stage_full:
             return
@@ -107,7 +107,7 @@ class LoRAStrategy(Strategy):
             self._tuner = LoraModel(policy, config, "default")
         policy.train(training)
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         if self._tuner is None:
             return
         self._tuner.merge_and_unload()

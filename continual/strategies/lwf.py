@@ -47,7 +47,7 @@ class LwFStrategy(Strategy):
         self.temperature = temperature
         self.teacher: NavPolicy | None = None
 
-    def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.teacher = frozen_copy(policy) if stage_index >= 1 else None
         if self.teacher is not None:
             self._model_bytes = module_bytes(self.teacher)
@@ -61,5 +61,5 @@ class LwFStrategy(Strategy):
         kl = lwf_kl(out["logits"], teacher_logits, batch["mask"], self.temperature)
         return self.coef * kl, {"lwf_kl": kl.item()}
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.teacher = None

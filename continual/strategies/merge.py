@@ -55,13 +55,13 @@ class MergeStrategy(Strategy):
         self.previous = previous
         self._snapshot: dict[str, torch.Tensor] | None = None
 
-    def _before_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self._snapshot = None
         if stage_index >= 1:
             self._snapshot = {k: v.detach().to("cpu", copy=True) for k, v in policy.state_dict().items()}
             self._model_bytes = sum(v.numel() * v.element_size() for v in self._snapshot.values())
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         if self._snapshot is None:
             return
         merged = merge_state_dicts(policy.state_dict(), self._snapshot, current_weight=self.current,

@@ -53,7 +53,7 @@ class ReplayStrategy(Strategy):
         stored = TrajectoryBatches(self.memory, batch_size, generator=self.generator)
         return MixedBatches([current, stored], generator=self.generator)
 
-    def _after_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
+    def finish_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.memory.extend(sample_per_category(stage_data.iter_trajectories(), self.per_category,
                                                generator=self.generator))
 
@@ -68,10 +68,10 @@ class ReplayStrategy(Strategy):
     def memory_bytes(self) -> int:
         return sum(int(trajectory.bytes()) for trajectory in self.memory)
 
-    def _extra_state(self) -> dict[str, Any]:
+    def extra_state(self) -> dict[str, Any]:
         return {"memory": [trajectory.to_dict() for trajectory in self.memory],
                 "memory_lengths": [int(trajectory.batch_size[0]) for trajectory in self.memory]}
 
-    def _load_extra_state(self, state: Mapping[str, Any]) -> None:
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
         self.memory = [TensorDict(entries, batch_size=[length])
                        for entries, length in zip(state["memory"], state["memory_lengths"], strict=True)]
