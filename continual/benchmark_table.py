@@ -8,6 +8,11 @@ interval, a bootstrap over the cell's evaluation episodes and seeds (`continual.
 "mean ± h" (h the larger distance from the mean to a bound), the CSV the bounds. Missing cells are "-" in
 markdown and empty in the CSV; the best mean of each markdown column (as displayed, ties included) is bold.
 
+The committed benchmark (`benchmarks/<split>-<preset>/<run>/`, `continual.benchmark_commit`, or today's runs/
+layout, the same `<run>/results.json`): `method_summaries` groups runs by (split, preset, arch, method row) with
+their seeds, `claims_by_arch` decides the paper's five claims (`continual.claims`), `benchmark_document` is what
+`scripts/benchmark_table.py --json` prints and `readme_benchmark_block` README's generated block.
+
 Examples:
     >>> from continual.benchmark_table import benchmark_table, find_results
     >>> markdown, csv_text = benchmark_table(find_results("runs"))  # doctest: +SKIP
@@ -22,7 +27,8 @@ from pathlib import Path
 
 from agents.registry import ARCHS
 from cnav_sapien.fileio import atomic_write_text
-from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic
+from continual.claims import Claim, entry_name, evaluate_claims
+from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic, stage_statistic
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
 from continual.strategies import ABLATIONS, METHODS
 
@@ -165,3 +171,155 @@ def write_benchmark_table(results: Sequence[RunResults], out_dir: str | Path) ->
 def find_results(root: str | Path) -> list[RunResults]:
     """Every `<root>/<run>/results.json`, loaded and validated, in path order."""
     return [load_results(path) for path in sorted(Path(root).glob(f"*/{RESULTS_FILE}"))]
+
+
+# ---- the committed benchmark: methods with their seeds, the paper's claims, README's block -----------------
+README_BLOCK = "continual-benchmark"
+"""README's markers: <!-- continual-benchmark:start --> ... <!-- continual-benchmark:end -->"""
+NamedRun = tuple[str, RunResults]
+"""(run folder name, its results)"""
+
+
+def find_runs(root: str | Path) -> list[NamedRun]:
+    """Every `<root>/<run>/results.json` (committed runs under benchmarks/<split>-<preset>/ and the runs/
+    layout alike) with its folder name, loaded and validated, in path order; none for a missing folder."""
+    return [(path.parent.name, load_results(path)) for path in sorted(Path(root).glob(f"*/{RESULTS_FILE}"))]
+
+
+def _estimate_json(e: Estimate | None) -> dict | None:
+    return None if e is None else {"mean": round(e.value, 2), "interval": e.ci}
+
+
+def method_summaries(runs: Sequence[NamedRun]) -> list[dict]:
+    """One entry per (split, preset, arch, method row), tables and archs sorted, rows in `row_key` order: its
+    seeds and run folders, and the mean over seeds with its 95 % interval (episodes and seeds) of Avg and Last
+    SR / SPL and of each stage's SR, SPL, new- and old-category SR. Two runs of one entry with the same seed,
+    or with different stage counts, are a `ResultsError` (the folder names say which)."""
+    groups: dict[tuple, list[NamedRun]] = {}
+    for name, run in runs:
+        if run.avg is None:
+            run.finalize()
+        groups.setdefault((run.split, run.preset, run.arch, run_row(run)), []).append((name, run))
+    archs = list(ARCHS)
+
+    def order(key: tuple) -> tuple:
+        split, preset, arch, row = key
+        return split, preset, archs.index(arch) if arch in archs else len(archs), arch, row_key(*row)
+
+    bootstrap = Bootstrap()
+    out = []
+    for key in sorted(groups, key=order):
+        split, preset, arch, (method, ablations, stage_order) = key
+        named = sorted(groups[key], key=lambda item: item[1].seed)
+        seeds = [run.seed for _, run in named]
+        entry = entry_name(method, ablations)
+        if len(set(seeds)) != len(seeds):
+            twice = sorted({s for s in seeds if seeds.count(s) > 1})
+            names = ", ".join(n for n, r in named if r.seed == twice[0])
+            raise ResultsError(f"{arch} {entry}: seed {twice[0]} twice ({names})")
+        stage_counts = {len(run.stages) for _, run in named}
+        if len(stage_counts) > 1:
+            names = ", ".join(n for n, _ in named)
+            raise ResultsError(f"{arch} {entry}: runs with different numbers of stages ({names})")
+        group = [run for _, run in named]
+
+        def estimate(statistic, group=group) -> dict | None:
+            return _estimate_json(bootstrap.estimate(group, statistic))
+        stages = []
+        for k, stage in enumerate(group[0].stages):
+            stages.append({"stage": stage.stage, "sr": estimate(stage_statistic(k)),
+                           "spl": estimate(stage_statistic(k, "spl")),
+                           "sr_new": estimate(stage_statistic(k, "sr", "new")),
+                           "sr_old": estimate(stage_statistic(k, "sr", "old")) if k else None})
+        out.append({"method": entry, "label": row_label(method, ablations, stage_order), "arch": arch,
+                    "split": split, "preset": preset, "stage_order": list(stage_order), "seeds": seeds,
+                    "runs": [name for name, _ in named],
+                    **{part: {metric: estimate(STATISTICS[part](metric)) for metric in ("sr", "spl")}
+                       for part in ("avg", "last")},
+                    "stages": stages})
+    return out
+
+
+def claims_by_arch(runs: Sequence[NamedRun]) -> list[tuple[str | None, str | None, Claim]]:
+    """(split, preset, claim): the paper's five claims (`continual.claims`) for every (split, preset, arch) that
+    has runs; without any run, the five for no split, preset and arch, each unmeasured."""
+    results = [run for _, run in runs]
+    tables = sorted({(r.split, r.preset, r.arch) for r in results},
+                    key=lambda t: (t[0], t[1], ARCHS.index(t[2]) if t[2] in ARCHS else len(ARCHS), t[2]))
+    if not tables:
+        return [(None, None, claim) for claim in evaluate_claims([], None)]
+    return [(split, preset, claim) for split, preset, arch in tables
+            for claim in evaluate_claims([r for r in results if (r.split, r.preset) == (split, preset)], arch,
+                                         split=split)]
+
+
+def benchmark_document(runs: Sequence[NamedRun], source: str) -> dict:
+    """What `benchmark_table.py --json` prints: {"runs": source, "methods": [...], "claims": [...]}, the
+    methods from `method_summaries` and the claims from `claims_by_arch` (each `Claim.to_json`, with its split
+    and preset)."""
+    claims = [{**claim.to_json(), "split": split, "preset": preset} for split, preset, claim in claims_by_arch(runs)]
+    return {"runs": source, "methods": method_summaries(runs), "claims": claims}
+
+
+def _pm(e: dict | None) -> str:
+    return "-" if e is None else format_pm(e["mean"], e["interval"])
+
+
+def _paper_label(arch: str | None) -> str:
+    return "the mean of its 4 archs" if arch is None else ARCH_LABELS.get(arch, arch)
+
+
+def claims_markdown(claims: Sequence[Claim]) -> str:
+    """The claims table: `# | claim | arch | paper (HM3D) | ours, mean ± 95 % | verdict`."""
+    lines = ["| # | claim | arch | paper (HM3D) | ours, mean ± 95 % | verdict |", "|---|---|---|---|---|---|"]
+    for c in claims:
+        arch = "-" if c.arch is None else ARCH_LABELS.get(c.arch, c.arch)
+        lines.append(f"| {c.number} | {c.claim} | {arch} | {c.paper} | {c.ours} | **{c.verdict}** |")
+    return "\n".join(lines)
+
+
+def results_markdown(methods: Sequence[dict]) -> str:
+    """One table per (split, preset, arch) of `method_summaries`: seeds, SR after each stage, old-category SR,
+    Avg and Last SR / SPL, each the mean over seeds ± its 95 % interval."""
+    blocks = []
+    tables: dict[tuple[str, str, str], list[dict]] = {}
+    for m in methods:
+        tables.setdefault((m["split"], m["preset"], m["arch"]), []).append(m)
+    for (split, preset, arch), rows in tables.items():
+        lines = [f"{split.upper()}-{ARCH_LABELS.get(arch, arch)}, `{preset}` preset:", "",
+                 "| method | seeds | SR after each stage | old-category SR after stage 2, 3, ... | Avg SR | Avg SPL "
+                 "| Last SR | Last SPL |", "|---|---|---|---|---|---|---|---|"]
+        for m in rows:
+            lines.append(f"| {m['label']} | {', '.join(str(s) for s in m['seeds'])} "
+                         f"| {' / '.join(_pm(s['sr']) for s in m['stages'])} "
+                         f"| {' / '.join(_pm(s['sr_old']) for s in m['stages'][1:]) or '-'} "
+                         f"| {_pm(m['avg']['sr'])} | {_pm(m['avg']['spl'])} | {_pm(m['last']['sr'])} "
+                         f"| {_pm(m['last']['spl'])} |")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
+def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str = "hm3d",
+                           preset: str = "small") -> str:
+    """README's generated block for the committed runs of (split, preset) in `source`: the results tables and
+    the claims table; with no runs it says the grid is unmeasured. A run of another split or preset there is a
+    `ResultsError` (a `tiny` run is never shown as a `small` result)."""
+    stray = [name for name, run in runs if (run.split, run.preset) != (split, preset)]
+    if stray:
+        raise ResultsError(f"{source} is for {split} / {preset} runs, but holds {', '.join(stray)} "
+                           f"(another split or preset)")
+    command = f"python scripts/benchmark_table.py --runs {source} --write-readme"
+    methods = method_summaries(runs)
+    lines = [f"Generated from the committed runs in `{source}/` ([what is there]({source}/README.md)) by `{command}`; "
+             "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds); SR / SPL in %.", ""]
+    if methods:
+        lines += [results_markdown(methods), ""]
+    else:
+        lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
+                  "is every claim below.**", ""]
+    claims = [claim for _, _, claim in claims_by_arch(runs)]
+    lines += ["The paper's claims (verdict by the 95 % interval of the difference the claim rests on: **holds** "
+              "above 0, **fails** below, **undecided** across 0, **unmeasured** without the runs it needs; paper "
+              f"values for {', '.join(sorted({_paper_label(c.arch) for c in claims}))}; `continual/claims.py`):",
+              "", claims_markdown(claims)]
+    return "\n".join(lines)

@@ -57,7 +57,7 @@ __all__ = ["BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "FAILS", "HOLDS", "LEVEL", "
 LEVEL = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
-HOLDS, FAILS, UNDECIDED, NOT_MEASURED = "holds", "fails", "undecided", "not measured"
+HOLDS, FAILS, UNDECIDED, NOT_MEASURED = "holds", "fails", "undecided", "unmeasured"
 
 Cell = Callable[[int, str, str], Any]
 """(stage position, category, "sr" | "spl") -> that cell's value (a float) or its resamples (an array)"""

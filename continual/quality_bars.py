@@ -47,13 +47,14 @@ class Bar:
     status: str  # one of VERDICTS
     numbers: str
     difference: Estimate | None = None
-    """the difference the verdict rests on (None for the byte-count bar and bars not measured)"""
+    """the difference the verdict rests on (None for the byte-count bar and bars unmeasured)"""
 
     def markdown(self) -> str:
         return f"- **{self.claim}: {self.status}**" + (f": {self.numbers}" if self.numbers else "")
 
 
-def _runs_by_entry(results: Sequence[RunResults], arch: str) -> dict[tuple[str, tuple[str, ...]], list[RunResults]]:
+def runs_by_entry(results: Sequence[RunResults], arch: str) -> dict[tuple[str, tuple[str, ...]], list[RunResults]]:
+    """The runs of `arch` in the default stage order, grouped by (method, ablations): one list of seeds each."""
     entries: dict[tuple[str, tuple[str, ...]], list[RunResults]] = {}
     for run in results:
         if run.avg is None:
@@ -80,34 +81,56 @@ def _seeds(runs: Sequence[RunResults]) -> str:
     return f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
 
 
+FORGETS_CLAIM = f"finetune forgets (old SR after stage 2 <= {FORGET_FRACTION:g} x stage-1 SR)"
+
+
+def forgets_bar(finetune: Sequence[RunResults] | None, boot: Bootstrap | None = None) -> Bar:
+    """Finetune's old-category SR after stage 2 is at most `FORGET_FRACTION` of its stage-1 SR; its difference
+    is FORGET_FRACTION x stage-1 SR minus old SR after stage 2."""
+    boot = boot or Bootstrap()
+    if not finetune or not all(len(r.stages) >= 2 for r in finetune):
+        return Bar(FORGETS_CLAIM, NOT_MEASURED, "no finetune run with two stages")
+    first, after = stage_statistic(0), stage_statistic(1, "sr", "old")
+    d = boot.estimate(finetune, lambda s, c: FORGET_FRACTION * first(s, c) - after(s, c))
+    return Bar(FORGETS_CLAIM, d.verdict(), f"stage-1 SR {boot.point(finetune, first):.1f}, old SR after stage 2 "
+               f"{boot.point(finetune, after):.1f}; {_difference_text(d)} ({_seeds(finetune)}; one "
+               f"episode = {episode_points(finetune[0], 1):.1f} points)", d)
+
+
+def old_sr_bar(cnav: Sequence[RunResults] | None, other: Sequence[RunResults] | None, name: str,
+               margin: float = 0.0, boot: Bootstrap | None = None) -> Bar:
+    """cnav's old-category SR at the last stage >= `other`'s (method `name`) + `margin`."""
+    boot = boot or Bootstrap()
+    claim = f"cnav old SR at the last stage >= {name}'s" + (f" + {margin:g}" if margin else "")
+    last = None if not cnav else len(cnav[0].stages) - 1
+    if not cnav or not other or last == 0 or any(len(r.stages) != last + 1 for r in [*cnav, *other]):
+        return Bar(claim, NOT_MEASURED, f"needs finished cnav and {name} runs")
+    old = stage_statistic(last, "sr", "old")
+    d = boot.difference(cnav, old, other, margin=margin)
+    return Bar(claim, d.verdict(), f"{boot.point(cnav, old):.1f} vs {boot.point(other, old):.1f} after "
+               f"stage {last + 1}; {_difference_text(d)} ({_seeds(cnav)} vs {_seeds(other)}; one episode "
+               f"= {episode_points(cnav[0], last):.1f} points)", d)
+
+
+def avg_sr_bar(claim: str, larger: Sequence[RunResults] | None, smaller: Sequence[RunResults] | None,
+               names: tuple[str, str], boot: Bootstrap | None = None) -> Bar:
+    """`larger`'s Avg SR above `smaller`'s (`names` name the two in the numbers and the not-measured note)."""
+    boot = boot or Bootstrap()
+    if not larger or not smaller:
+        return Bar(claim, NOT_MEASURED, f"needs finished {names[0]} and {names[1]} runs")
+    avg = avg_statistic("sr")
+    d = boot.difference(larger, avg, smaller)
+    return Bar(claim, d.verdict(), f"{names[0]} {boot.point(larger, avg):.1f} vs {names[1]} "
+               f"{boot.point(smaller, avg):.1f}; {_difference_text(d)} ({_seeds(larger)} vs {_seeds(smaller)})", d)
+
+
 def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
-    """The issue-6 bars for `arch`, each holds / fails / undecided, or not measured (a run it needs is missing)."""
-    runs = _runs_by_entry(results, arch)
+    """The issue-6 bars for `arch`, each holds / fails / undecided, or unmeasured (a run it needs is missing)."""
+    runs = runs_by_entry(results, arch)
     finetune, cnav, replay = runs.get(("finetune", ())), runs.get(("cnav", ())), runs.get(("replay", ()))
     boot = Bootstrap()
-    bars: list[Bar] = []
-
-    claim = f"finetune forgets (old SR after stage 2 <= {FORGET_FRACTION:g} x stage-1 SR)"
-    if finetune and all(len(r.stages) >= 2 for r in finetune):
-        first, after = stage_statistic(0), stage_statistic(1, "sr", "old")
-        d = boot.estimate(finetune, lambda s, c: FORGET_FRACTION * first(s, c) - after(s, c))
-        bars.append(Bar(claim, d.verdict(), f"stage-1 SR {boot.point(finetune, first):.1f}, old SR after stage 2 "
-                        f"{boot.point(finetune, after):.1f}; {_difference_text(d)} ({_seeds(finetune)}; one "
-                        f"episode = {episode_points(finetune[0], 1):.1f} points)", d))
-    else:
-        bars.append(Bar(claim, NOT_MEASURED, "no finetune run with two stages"))
-
-    last = None if not cnav else len(cnav[0].stages) - 1
-    for other, name, margin in ((finetune, "finetune", CNAV_MARGIN_POINTS), (replay, "replay", 0.0)):
-        claim = f"cnav old SR at the last stage >= {name}'s" + (f" + {margin:g}" if margin else "")
-        if not cnav or not other or last == 0 or any(len(r.stages) != last + 1 for r in [*cnav, *other]):
-            bars.append(Bar(claim, NOT_MEASURED, f"needs finished cnav and {name} runs"))
-            continue
-        old = stage_statistic(last, "sr", "old")
-        d = boot.difference(cnav, old, other, margin=margin)
-        bars.append(Bar(claim, d.verdict(), f"{boot.point(cnav, old):.1f} vs {boot.point(other, old):.1f} after "
-                        f"stage {last + 1}; {_difference_text(d)} ({_seeds(cnav)} vs {_seeds(other)}; one episode "
-                        f"= {episode_points(cnav[0], last):.1f} points)", d))
+    bars = [forgets_bar(finetune, boot), old_sr_bar(cnav, finetune, "finetune", CNAV_MARGIN_POINTS, boot),
+            old_sr_bar(cnav, replay, "replay", 0.0, boot)]
 
     claim = f"cnav buffer <= 1/{round(1 / BUFFER_FRACTION)} of raw replay for the same p"
     if cnav and cnav[0].memory.raw_replay_bytes > 0:
@@ -117,17 +140,10 @@ def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
     else:
         bars.append(Bar(claim, NOT_MEASURED, "no cnav run with a raw-replay size"))
 
-    avg = avg_statistic("sr")
     for ablation, claim in (("no_kd", "no_kd lowers Avg SR"), ("no_fr", "no_fr lowers Avg SR"),
                             ("uniform", "lof sampling (50 %) >= uniform (50 %) in Avg SR")):
-        variant = runs.get(("cnav", (ablation,)))
-        if not cnav or not variant:
-            bars.append(Bar(claim, NOT_MEASURED, f"needs finished cnav and cnav:{ablation} runs"))
-            continue
-        d = boot.difference(cnav, avg, variant)  # cnav minus the variant: > 0 is what both kinds of claim say
-        bars.append(Bar(claim, d.verdict(), f"cnav {boot.point(cnav, avg):.1f} vs {ablation} "
-                        f"{boot.point(variant, avg):.1f}; {_difference_text(d)} ({_seeds(cnav)} vs "
-                        f"{_seeds(variant)})", d))
+        # cnav minus the variant: > 0 is what both kinds of claim say
+        bars.append(avg_sr_bar(claim, cnav, runs.get(("cnav", (ablation,))), ("cnav", f"cnav:{ablation}"), boot))
     return bars
 
 

@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from continual.tables import generated_block, replace_generated_block
+
 EPISODE_KEYS = ("episode_id", "category", "house_seed", "success", "spl", "soft_spl", "steps", "distance_to_goal",
                 "called_stop", "stop_prob", "goal_visible", "goal_distance")
 REQUIRED = ("arch", "setting", "seed", "split", "preset", "house_range", "episodes", "sr", "spl", "sr_ci95")
@@ -114,17 +116,14 @@ def format_stage1_table(records: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join([header, *rows])
 
 
-TABLE_START, TABLE_END = "<!-- stage1-table:start -->", "<!-- stage1-table:end -->"
+TABLE_BLOCK = "stage1-table"
+"""README's markers: <!-- stage1-table:start --> ... <!-- stage1-table:end -->"""
 
 
 def readme_stage1_table(readme: str) -> str:
     """The table between README's stage-1 markers."""
-    if TABLE_START not in readme or TABLE_END not in readme:
-        raise ValueError(f"README has no {TABLE_START} ... {TABLE_END} block")
-    return readme.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0].strip()
+    return generated_block(readme, TABLE_BLOCK)
 
 
 def replace_readme_stage1_table(readme: str, table: str) -> str:
-    before, rest = readme.split(TABLE_START, 1)
-    after = rest.split(TABLE_END, 1)[1]
-    return f"{before}{TABLE_START}\n{table}\n{TABLE_END}{after}"
+    return replace_generated_block(readme, TABLE_BLOCK, table)

@@ -1,6 +1,28 @@
-"""Plain-text tables that the scripts print (the Markdown report is `continual/report.py`)."""
+"""Plain-text tables that the scripts print (the Markdown report is `continual/report.py`), and the generated
+blocks of README (between `<!-- <name>:start -->` and `<!-- <name>:end -->`) that scripts replace and tests
+compare with what the committed records give."""
 
 from __future__ import annotations
+
+
+def block_markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+
+
+def generated_block(text: str, name: str) -> str:
+    """The text between the `name` markers, stripped (ValueError naming the markers when they are missing)."""
+    start, end = block_markers(name)
+    if start not in text or end not in text:
+        raise ValueError(f"README has no {start} ... {end} block")
+    return text.split(start, 1)[1].split(end, 1)[0].strip()
+
+
+def replace_generated_block(text: str, name: str, body: str) -> str:
+    """`text` with the block between the `name` markers replaced by `body`."""
+    generated_block(text, name)
+    start, end = block_markers(name)
+    before, rest = text.split(start, 1)
+    return f"{before}{start}\n{body}\n{end}{rest.split(end, 1)[1]}"
 
 
 def _f(v) -> str:

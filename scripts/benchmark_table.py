@@ -1,13 +1,23 @@
 """The paper-style table (Avg / Last SR and SPL per arch x method) of runs that already finished.
 
     python scripts/benchmark_table.py --runs runs/c6          # prints it; writes runs/c6/benchmark.md|csv
+    python scripts/benchmark_table.py --runs benchmarks/hm3d-small --write-readme   # README's generated block
+    python scripts/benchmark_table.py --runs benchmarks/hm3d-small --json           # the same, as JSON
 
 Every `<runs>/<run>/results.json` is read and validated; unfinished runs (no results.json) are left out.
 Besides the paper's columns (mean over seeds ± 95 % interval) it prints, per run (one row per seed), the
 numbers the continual quality bars talk about: SR on old and new categories per stage with their 95 %
 intervals, forgetting and the memory of the strategy's buffer vs raw-trajectory replay, and then the issue-6
-quality bars per arch, holds / fails / undecided (by the interval of the difference) / not measured, with
-their numbers (`continual.quality_bars`).
+quality bars per arch, holds / fails / undecided (by the interval of the difference) / unmeasured, with
+their numbers (`continual.quality_bars`), and last the paper's five claims (`continual.claims`: paper value,
+ours with its 95 % interval, verdict).
+
+--json prints only {"runs", "methods": [per method and arch its seeds, runs and mean ± interval of Avg, Last
+and per-stage SR / SPL], "claims": [each with its verdict, the difference and interval it rests on, the
+paper's value and which methods are present or missing]} and writes nothing; a folder without finished runs
+gives no methods and every claim "unmeasured". --write-readme replaces README's block between the
+continual-benchmark markers with the results and claims tables of the (split, preset) folder
+(`benchmarks/hm3d-small`: hm3d, small); tests/test_benchmark_claims.py checks that README is current.
 """
 
 from __future__ import annotations
@@ -26,6 +36,12 @@ class Args:
     """folder holding run folders"""
     write: bool = True
     """also write benchmark.md and benchmark.csv into the runs folder"""
+    json: bool = False
+    """print the methods and claims as JSON (nothing else, no files written)"""
+    write_readme: bool = False
+    """replace README's continual-benchmark block with this folder's tables (its name says split-preset)"""
+    readme: Path = Path("README.md")
+    """README that --write-readme edits"""
 
 
 def _f(v: float | None) -> str:
@@ -33,12 +49,38 @@ def _f(v: float | None) -> str:
 
 
 def main(args: Args) -> None:
-    from continual.benchmark_table import benchmark_table, find_results, write_benchmark_table
+    import json
+
+    from continual.benchmark_table import (
+        README_BLOCK,
+        benchmark_document,
+        benchmark_table,
+        claims_by_arch,
+        claims_markdown,
+        find_runs,
+        readme_benchmark_block,
+        write_benchmark_table,
+    )
     from continual.intervals import format_ci
     from continual.quality_bars import format_bars
     from continual.results import ResultsError
+    from continual.tables import replace_generated_block
 
-    results = find_results(args.runs)
+    named = find_runs(args.runs)
+    source = args.runs.as_posix()
+    if args.json:
+        print(json.dumps(benchmark_document(named, source), indent=2, ensure_ascii=False))
+        return
+    if args.write_readme:
+        split, _, preset = args.runs.name.partition("-")
+        if not preset:
+            raise ResultsError(f"--write-readme needs a benchmark folder named <split>-<preset>, got {args.runs}")
+        block = readme_benchmark_block(named, source, split=split, preset=preset)
+        args.readme.write_text(replace_generated_block(args.readme.read_text(), README_BLOCK, block))
+        print(block)
+        print(f"written: {args.readme}")
+        return
+    results = [run for _, run in named]
     if not results:
         raise ResultsError(f"no finished run (results.json) under {args.runs}")
     markdown, _ = benchmark_table(results)
@@ -54,6 +96,8 @@ def main(args: Args) -> None:
               f"| {_f(r.forgetting)} | {r.memory.buffer_bytes:,} | {r.memory.raw_replay_bytes:,} |")
     print()
     print(format_bars(results))
+    print()
+    print(claims_markdown([claim for _, _, claim in claims_by_arch(named)]))
     if args.write:
         for path in write_benchmark_table(results, args.runs):
             print(f"written: {path}")
