@@ -29,6 +29,10 @@ CATEGORY_IDS: dict[str, int] = {name: i for i, name in enumerate(CATEGORIES)}
 NUM_CATEGORIES = len(CATEGORIES)
 
 
+ENV_ID = "CNavObjectNav-v1"
+"""the gymnasium id the env registers under (`gym.make(ENV_ID, ...)` after `import cnav_sapien`)"""
+
+
 @dataclass(frozen=True)
 class NavConstants:
     """Embodiment and task constants of the paper (Habitat ObjectNav conventions)."""

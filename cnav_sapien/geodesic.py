@@ -179,8 +179,11 @@ def _shifted(idx: np.ndarray, di: int, dj: int, span_i: slice, span_j: slice) ->
     return padded[span_i.start + 2 + di:span_i.stop + 2 + di, span_j.start + 2 + dj:span_j.stop + 2 + dj]
 
 
-def _grid_graph(navigable: np.ndarray):
-    """16-connected grid graph over navigable cells; a move exists only if the cells it crosses are free."""
+def grid_graph(navigable: np.ndarray):
+    """16-connected grid graph over navigable cells; a move exists only if the cells it crosses are free.
+
+    Returns (csr graph with edge lengths in cells, cell -> node index, -1 off the graph). Also the frontier
+    agent plans on its own map with it (`agents.frontier`)."""
     h, w = navigable.shape
     idx = np.full(navigable.shape, -1, dtype=np.int64)
     idx[navigable] = np.arange(int(navigable.sum()))
@@ -207,7 +210,7 @@ class GeodesicMap:
     def __init__(self, grid: OccupancyGrid, success_distance: float = NAV.success_distance_m):
         self.grid = grid
         self.success_distance = success_distance
-        self._graph, self._idx = _grid_graph(grid.navigable)
+        self._graph, self._idx = grid_graph(grid.navigable)
         self._open_graph: tuple | None = None  # graph of all non-wall cells, for goal regions
         self._fields: dict[str, np.ndarray] = {}
         self._regions: dict[str, np.ndarray] = {}
@@ -260,7 +263,7 @@ class GeodesicMap:
     def _near(self, mask: np.ndarray, within: float | None = None) -> np.ndarray:
         within = self.success_distance if within is None else within
         if self._open_graph is None:
-            self._open_graph = _grid_graph(~self.grid.walls)
+            self._open_graph = grid_graph(~self.grid.walls)
         graph, idx = self._open_graph
         sources = idx[mask & ~self.grid.walls]
         near = np.zeros(self.grid.shape, dtype=bool)

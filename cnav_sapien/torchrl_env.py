@@ -41,7 +41,8 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, GymWrapper
 from torchrl.envs.gym_like import BaseInfoDictReader
 
-ENV_ID = "CNavObjectNav-v1"
+from .constants import ENV_ID
+
 FLOAT_INFO_KEYS = ("spl", "soft_spl", "distance_to_goal")
 # keys the info reader adds next to the observations (all [1])
 INFO_KEYS = ("success", *FLOAT_INFO_KEYS, "episode_index", "scene_id", "step")

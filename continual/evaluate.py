@@ -24,7 +24,7 @@ Metrics (percent): SR = 100 * mean success, SPL = 100 * mean SPL, SoftSPL likewi
 of a category, then over categories (the paper's per-category averaging; every category weighs the same).
 
 Examples:
-    >>> from continual.baselines import RandomPolicy
+    >>> from agents.baselines import RandomPolicy
     >>> from continual.evaluate import evaluate_policy
     >>> result = evaluate_policy(RandomPolicy(seed=0), None, split="hm3d", preset="tiny",
     ...                          categories=["bed"], max_steps=20, episodes_limit=1, image_size=32,
@@ -53,14 +53,13 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from cnav_sapien.constants import NAV, NUM_ACTIONS, STOP
+from cnav_sapien.constants import ENV_ID, NAV, NUM_ACTIONS, STOP
 from cnav_sapien.episodes import Episode, get_episodes, save_episodes
 from cnav_sapien.splits import NUM_STAGES, check_category, check_split, split_categories, stage_categories
 
 if TYPE_CHECKING:
     from .dagger import OnPolicyLabels
 
-ENV_ID = "CNavObjectNav-v1"
 VIDEO_FPS = 10
 VIDEO_MAX_DEPTH_M = 5.0
 
@@ -70,7 +69,7 @@ class EvaluationError(ValueError):
 
 
 class RolloutPolicy(Protocol):
-    """What `evaluate_policy` needs: `NavPolicy` and the baselines of `continual.baselines` have it.
+    """What `evaluate_policy` needs: `NavPolicy` and the baselines of `agents.baselines` have it.
 
     Optional attributes: `needs_features` (False: skip the backbones), `needs_expert` (True: the env adds
     the shortest-path expert's action to the observations as `expert_action`), `arch` (a name; "bev" gets
@@ -394,6 +393,7 @@ class EpisodeRunner:
         self.temperature = float(temperature)
         self.stop_threshold = float(stop_threshold)
         self.needs_features = getattr(policy, "needs_features", True)
+        self.needs_depth = getattr(policy, "needs_depth", False)  # map agents: raw depth, tilt, active rows
         self.labels = labels
         self.needs_expert = getattr(policy, "needs_expert", False) or labels is not None
         self.bev = getattr(policy, "arch", None) == "bev"
@@ -430,6 +430,8 @@ class EpisodeRunner:
 
     def _step_obs(self, obs: list[dict], rows: list[int], last: TensorDict | None, mapper, seeds: torch.Tensor
                   ) -> TensorDict:
+        """The policy's inputs for all rows (`rows`: those still playing; finished rows keep their last
+        features). Policies with `needs_depth` also get `depth`, `tilt` and `active` (which rows play)."""
         n = len(obs)
         rgb_feat, depth_feat = self._features(obs, rows, last)
         data = {
@@ -442,6 +444,11 @@ class EpisodeRunner:
         }
         if self.needs_expert:
             data["expert_action"] = torch.cat([o["expert_action"] for o in obs]).reshape(n).long()
+        if self.needs_depth:
+            data["depth"] = torch.cat([o["depth"] for o in obs]).float()
+            data["tilt"] = torch.cat([o["tilt"] for o in obs]).reshape(n).float()
+            data["active"] = torch.zeros(n, dtype=torch.bool)
+            data["active"][rows] = True
         if self.bev:
             data["bev_map"] = mapper.step(torch.cat([o["depth"] for o in obs]), data["gps"], data["compass"],
                                           torch.cat([o["tilt"] for o in obs]).reshape(n))
@@ -558,6 +565,9 @@ class EpisodeRunner:
             if self.topdown_dir is not None:
                 draw_episode_topdown(envs[k].unwrapped.house, episode, poses[k], record,
                                      self.topdown_dir / f"{episode.episode_id}.png")
+        finish = getattr(self.policy, "finish_episodes", None)  # e.g. the frontier agent's map pictures
+        if finish is not None:
+            finish(state, [e.episode_id for e in episodes], [r.success for r in records])
         return records
 
 
@@ -587,7 +597,7 @@ def build_policy(spec: Mapping[str, Any]) -> RolloutPolicy:
         policy.load_state_dict(spec["state_dict"])
         return policy.eval()
     if spec["kind"] == "baseline":
-        from .baselines import make_baseline
+        from agents.baselines import make_baseline
 
         return make_baseline(spec["name"], **spec.get("kwargs", {}))
     return spec["policy"]
@@ -907,10 +917,15 @@ def run_evaluation(*, checkpoint: str | Path | None = None, baseline: str | None
         policy = load_policy(checkpoint, None if arch is None else check_arch(arch))
         backbones = load_backbones(backbones_dir) if backbones_dir is not None else default_backbones()
     else:
-        from .baselines import make_baseline
+        from agents.baselines import make_baseline
 
         policy = make_baseline(baseline, **dict(baseline_kwargs or {}))
         backbones = None
+        if getattr(policy, "needs_features", False):  # the frontier agent's goal detector reads their features
+            from agents.backbones import load_backbones
+            from agents.pretrain import default_backbones
+
+            backbones = load_backbones(backbones_dir) if backbones_dir is not None else default_backbones()
     result = evaluate_policy(policy, backbones, **eval_kwargs)
     if out is not None:
         save_result(out, result)

@@ -561,8 +561,8 @@ def holdout_split(cfg: RunConfig, stage: int, data: FeatureStageData, houses: in
 
 def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
     """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
+    from agents.baselines import ForwardUntilBlockedPolicy, RandomPolicy
     from agents.feature_cache import backbone_id
-    from continual.baselines import ForwardUntilBlockedPolicy, RandomPolicy
     from continual.evaluate import evaluate_policy
 
     check_arch(cfg.arch)

@@ -2,6 +2,8 @@
 
     python scripts/evaluate_policy.py --checkpoint runs/x/stage_1.pt --split hm3d --preset tiny --stages 1
     python scripts/evaluate_policy.py --baseline random --split hm3d --preset tiny --stages 1 --json
+    python scripts/evaluate_policy.py --baseline frontier --split hm3d --preset small --stages 1 2 3 4 \
+        --pointcloud-dir runs/frontier_maps
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ class Args(DecodingOptions):
     checkpoint: Path | None = None
     """policy checkpoint written by agents.bc.save_policy (give this or --baseline)"""
     baseline: str | None = None
-    """a policy without learning: random, forward or expert (the shortest-path oracle)"""
+    """a policy without learning: random, forward, expert (the shortest-path oracle) or frontier (the zero-shot
+    map agent: frontier exploration on its own open3d map + the goal detector beside --backbones)"""
     arch: str | None = None
     """refuse a checkpoint of another arch (rnn, transformer, bev, llm)"""
     backbones: Path | None = None
@@ -56,6 +59,13 @@ class Args(DecodingOptions):
     """random baseline: probability of stop at each step"""
     stop_after: int | None = None
     """forward baseline: call stop after this many actions (default: never)"""
+    frontier_scoring: str = "detector"
+    """frontier baseline: choose frontiers by path length less the detector's value there (detector) or by
+    path length alone (nearest)"""
+    frontier_detector: bool = True
+    """frontier baseline: use the goal detector (off: explore only, never stop on a goal)"""
+    pointcloud_dir: Path | None = None
+    """frontier baseline: write each episode's fused map as <episode_id>.ply and a top-down <episode_id>.png"""
     video_dir: Path | None = None
     """write <episode_id>.mp4 (RGB | depth) here"""
     topdown_dir: Path | None = None
@@ -72,7 +82,14 @@ def main(args: Args) -> None:
     from continual.evaluate import format_table, run_evaluation
 
     baseline_kwargs = {"random": {"seed": args.seed, "stop_prob": args.stop_prob},
-                       "forward": {"seed": args.seed, "stop_after": args.stop_after}}.get(args.baseline or "", {})
+                       "forward": {"seed": args.seed, "stop_after": args.stop_after},
+                       "frontier": {"backbones_dir": None if args.backbones is None else str(args.backbones),
+                                    "scoring": args.frontier_scoring, "detector": args.frontier_detector,
+                                    "pointcloud_dir": None if args.pointcloud_dir is None
+                                    else str(args.pointcloud_dir)},
+                       }.get(args.baseline or "", {})
+    if args.pointcloud_dir is not None and args.baseline != "frontier":
+        raise SystemExit("--pointcloud-dir is for --baseline frontier (the map agent)")
     result = run_evaluation(
         checkpoint=args.checkpoint, baseline=args.baseline, arch=args.arch, backbones_dir=args.backbones,
         baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,

@@ -14,11 +14,11 @@ import torch
 from tiny_models import TINY_POLICY, random_heads, tiny_backbone_config
 
 from agents.backbones import save_backbones, small_backbones
+from agents.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
 from agents.bc import load_policy, save_policy
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from cnav_sapien.constants import STOP
-from continual.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
 from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, format_table, partition, resolve_stages
 
 ROOT = Path(__file__).resolve().parent.parent

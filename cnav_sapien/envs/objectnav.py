@@ -18,6 +18,7 @@ from mani_skill.utils.structs.types import SimConfig
 from ..constants import (
     ACTIONS,
     CATEGORY_IDS,
+    ENV_ID,
     LOOK_DOWN,
     LOOK_UP,
     MOVE_FORWARD,
@@ -44,7 +45,7 @@ class EnvConfigError(ValueError):
     pass
 
 
-@register_env("CNavObjectNav-v1", max_episode_steps=NAV.max_episode_steps)
+@register_env(ENV_ID, max_episode_steps=NAV.max_episode_steps)
 class CNavObjectNavEnv(BaseEnv):
     """**Task Description:**
     Find an object of the goal category in a procedural house and call `stop` within 1 m of it (ObjectNav).

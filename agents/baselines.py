@@ -11,6 +11,8 @@
   measure how far blind exploration gets.
 - `ExpertPolicy`: plays the env's privileged shortest-path expert (`expert_action`, requested through
   `needs_expert`); an oracle whose SR should be 100, which validates the evaluation loop.
+- `FrontierPolicy` (`agents.frontier`, name `frontier`): the zero-shot map agent: frontier exploration on its
+  own open3d map and the frozen goal detector (the paper's VLFM row).
 
 Randomness is per episode: the generator of each batch slot is seeded from the policy's `seed` and the
 slot's `episode_seed` (set by `evaluate_policy`; the slot index when absent), so results do not depend on
@@ -18,7 +20,7 @@ how episodes are batched or spread over workers. Logits are one-hot on the chose
 
 Examples:
     >>> import torch
-    >>> from continual.baselines import RandomPolicy
+    >>> from agents.baselines import RandomPolicy
     >>> policy = RandomPolicy(seed=0)
     >>> step = {"gps": torch.zeros(2, 2), "prev_action": torch.full((2,), 6)}
     >>> logits, state = policy.act(step, policy.initial_state(2))
@@ -36,6 +38,9 @@ import numpy as np
 import torch
 
 from cnav_sapien.constants import MOVE_FORWARD, NUM_ACTIONS, STOP, TURN_LEFT, TURN_RIGHT
+
+from .frontier import FrontierPolicy
+from .point_map import MapError
 
 BLOCKED_EPS_M = 1e-3
 """a forward move that changed gps by less than this was refused (moves are exactly 0.25 m)"""
@@ -188,8 +193,8 @@ class ExpertPolicy(BaselinePolicy):
         return _one_hot([int(a) for a in step_obs["expert_action"].reshape(-1).tolist()]), None
 
 
-BASELINES: dict[str, type[BaselinePolicy]] = {
-    "random": RandomPolicy, "forward": ForwardUntilBlockedPolicy, "expert": ExpertPolicy}
+BASELINES: dict[str, type] = {
+    "random": RandomPolicy, "forward": ForwardUntilBlockedPolicy, "expert": ExpertPolicy, "frontier": FrontierPolicy}
 
 
 def make_baseline(name: str, **kwargs: Any) -> BaselinePolicy:
@@ -199,4 +204,6 @@ def make_baseline(name: str, **kwargs: Any) -> BaselinePolicy:
     try:
         return BASELINES[name](**kwargs)
     except TypeError as e:
+        raise BaselineError(f"bad arguments for baseline {name!r}: {e}") from None
+    except MapError as e:
         raise BaselineError(f"bad arguments for baseline {name!r}: {e}") from None
