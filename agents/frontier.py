@@ -323,7 +323,13 @@ class FrontierExplorer:
         blocked = ndimage.binary_dilation(m.obstacle[lo_i:hi_i, lo_j:hi_j], structure=disc)
         traversable = free & ~blocked
         si, sj = ax - lo_i, ay - lo_j
-        traversable[si, sj] = True  # the agent stands there, whatever the map says
+        # the agent stands there, whatever the map says, and may start (or be pushed) closer to an obstacle than
+        # the inflation: open the free cells around it so that it can plan its way out
+        reach = int(math.ceil((self.config.inflate_m + m.config.cell_m) / m.config.cell_m))
+        near = np.zeros_like(traversable)
+        near[max(si - reach, 0):si + reach + 1, max(sj - reach, 0):sj + reach + 1] = True
+        traversable |= near & free
+        traversable[si, sj] = True
         graph, idx = grid_graph(traversable)
         dist_nodes, pred = dijkstra(graph, indices=int(idx[si, sj]), return_predecessors=True)
         dist = np.full(traversable.shape, np.inf)
@@ -428,7 +434,7 @@ class _FrontierState:
 
 
 class FrontierPolicy:
-    """`FrontierExplorer`s for a batch of episodes, with the rollout interface of `continual.evaluate`
+    """`FrontierExplorer`s for a batch of episodes, with the rollout interface of `agents.evaluation`
     (`initial_state` / `act`, `needs_features`, `needs_depth`, `spec()` for worker processes).
 
     The goal detector is the one fitted beside `backbones_dir` (default: the shipped default backbones), so
