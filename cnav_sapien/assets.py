@@ -113,25 +113,3 @@ class CombinedLibrary:
 
     def visual_path(self, model_id: str) -> Path:
         return self._owner(model_id).visual_path(model_id)
-
-
-_LIBRARIES: dict[str, AssetLibrary] = {}
-LIBRARY_NAMES = ("procedural", "sh3d")
-
-
-def get_library(name: str = "procedural") -> AssetLibrary:
-    """The model library called `name` ("procedural", or "sh3d": real furniture with procedural fallback)."""
-    if name not in LIBRARY_NAMES:
-        raise AssetError(f"unknown asset library {name!r} (expected one of: {', '.join(LIBRARY_NAMES)})")
-    if name not in _LIBRARIES:
-        from .procedural_models import ProceduralLibrary
-
-        procedural = ProceduralLibrary()
-        if name == "procedural":
-            _LIBRARIES[name] = procedural
-        else:
-            from .sh3d import load_sh3d_library  # issue 3
-
-            sh3d = load_sh3d_library()
-            _LIBRARIES[name] = procedural if sh3d is None else CombinedLibrary(sh3d, procedural)
-    return _LIBRARIES[name]

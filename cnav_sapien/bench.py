@@ -12,7 +12,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from .assets import get_library
+from .libraries import get_library
 from .scenes.spec import SceneSpec
 
 

@@ -22,8 +22,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import ConvexHull, QhullError
 
-from .assets import get_library
 from .constants import NAV
+from .libraries import get_library
 from .scenes.spec import ObjectSpec, SceneSpec
 
 GEODESIC_VERSION = 2  # bump when distances or goal regions change

@@ -125,11 +125,11 @@ def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: 
                       progress: bool = True, desc: str = "dagger") -> tuple[list, list[TensorDict], float]:
     """Roll `policy` out (greedy) on train-house `episodes`, recording every step's inputs with the expert's
     label: (episode records, trajectories in episode order, seconds). Same rollout code as evaluation."""
+    from agents.evaluation.api import rollout_episodes
+    from agents.evaluation.rollout import check_compatible
     from cnav_sapien.presets import get_preset
 
-    from .evaluate import _check_compatible, rollout_episodes
-
-    _check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
+    check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
     return rollout_episodes(policy, backbones, episodes, split=split, preset=preset, workers=workers,
                             max_steps=max_steps, seed=seed, library=library, progress=progress,
                             image_size=int(image_size or get_preset(preset).image_size), batch_envs=batch_envs,
@@ -217,13 +217,14 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
 def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     """Run (or resume) `cfg.rounds` DAgger rounds; returns {"rounds": [per-round summary, ...], ...}."""
     from agents.bc import load_policy, save_policy, train_bc
+    from agents.evaluation import evaluate_policy
+    from agents.evaluation.rollout import check_compatible
     from agents.feature_cache import FeatureCache, backbone_id, write_feature_cache
     from cnav_sapien.episodes import get_episodes
     from cnav_sapien.fileio import atomic_write_bytes
     from cnav_sapien.presets import get_preset
     from cnav_sapien.splits import stage_categories
 
-    from .evaluate import _check_compatible, evaluate_policy
     from .runner import RunConfig, _learning_rate, load_backbones_for, resolve_demo_noise, stage_features
     from .stage_data import FeatureStageData
 
@@ -238,7 +239,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                         length_buckets=cfg.length_buckets, lr=cfg.lr)
     backbones = load_backbones_for(run_cfg)
     max_steps = cfg.max_steps or preset.eval_max_steps
-    _check_compatible(policy, backbones, max(max_steps, preset.eval_max_steps))  # before any data work
+    check_compatible(policy, backbones, max(max_steps, preset.eval_max_steps))  # before any data work
     demos = stage_features(run_cfg, cfg.stage, backbones)
     with_bev = policy.arch == "bev"
     labels = OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
@@ -293,7 +294,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
 def format_dagger_table(summary: dict) -> str:
     """One row per round: collection (rollout SR with interventions, labelled steps, disagreement, false stops
     overridden) and the evaluation of the round's policy."""
-    from .evaluate import EvalResult, format_outcomes, outcome_counts
+    from agents.evaluation.records import EvalResult, format_outcomes, outcome_counts
 
     rows = summary["rounds"]
     if not rows:

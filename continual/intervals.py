@@ -6,7 +6,7 @@ and the quality bars must compute them one way.
 
 - **One category after one stage** (a cell of the SR matrix): the Wilson score interval of its successes out of
   its episodes (`scipy.stats.binomtest(k, n).proportion_ci(method="wilson")`, via
-  `continual.stage1_records.wilson_interval`). Its SPL, which is not a proportion, gets the bootstrap below.
+  `wilson_interval`). Its SPL, which is not a proportion, gets the bootstrap below.
 - **Everything aggregated** (a stage's SR / SPL and its new / old-category SR, Avg, Last, a mean over seeds,
   a difference between two methods): a seeded percentile bootstrap in numpy. One resample draws, for every
   category, its evaluation episodes with replacement (stratified: each category keeps its count, so a stage
@@ -44,8 +44,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from continual.stage1_records import wilson_interval
 
 if TYPE_CHECKING:
     from continual.results import CategoryResult, RunResults, StageResult
@@ -91,6 +89,16 @@ class Estimate:
         if self.high < 0:
             return FAILS
         return UNDECIDED
+
+
+def wilson_interval(successes: int, n: int, level: float = 0.95) -> list[float]:
+    """[low, high] in percent: the Wilson score interval of `successes` out of `n` (scipy.stats)."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        raise ValueError("an interval needs at least one episode")
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return [round(100.0 * float(ci.low), 1), round(100.0 * float(ci.high), 1)]
 
 
 def format_ci(value: float | None, ci: Sequence[float] | None, digits: int = 1) -> str:

@@ -90,7 +90,7 @@ class EpisodeOutcomes:
 
     @classmethod
     def from_records(cls, records: Sequence[Any]) -> EpisodeOutcomes:
-        """From evaluation records (`continual.evaluate.EpisodeRecord`s or their JSON dicts)."""
+        """From evaluation records (`agents.evaluation.EpisodeRecord`s or their JSON dicts)."""
         def get(record: Any, key: str) -> Any:
             return record[key] if isinstance(record, Mapping) else getattr(record, key)
         return cls(episode_id=[str(get(r, "episode_id")) for r in records],

@@ -21,6 +21,8 @@ from pathlib import Path
 import torch
 
 from agents.bc import load_policy, save_policy, train_bc
+from agents.evaluation import EvaluationError, evaluate_policy
+from agents.evaluation.rollout import check_compatible, check_decoding
 from agents.policy import PolicyConfig
 from agents.registry import check_arch, make_policy
 from cnav_sapien.assets import data_root
@@ -30,7 +32,6 @@ from cnav_sapien.fileio import atomic_write_bytes, directory_lock, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
-from .evaluate import check_decoding
 from .stage_data import FeatureStageData
 from .strategies import load_strategy, make_strategy, parse_ablations, resolve_method
 
@@ -72,7 +73,7 @@ class RunConfig:
     policy_overrides: dict = field(default_factory=dict)
     first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
     first_stage_policy: str | None = None  # a policy checkpoint used as stage 1 instead of training it (see below)
-    decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (continual.evaluate)
+    decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (agents.evaluation)
     temperature: float = 1.0  # softmax temperature of decoding="sample"
     stop_threshold: float = 0.0  # evaluation takes `stop` only at p(stop) >= this (0: never overrides)
     stop_gate: float = 0.0  # evaluation takes `stop` only where the goal detector's p(visible) >= this (0: off)
@@ -294,7 +295,6 @@ def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_
 
 def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     """Runs (or resumes) the experiment; returns the results dict (also in `<run>/results.json`)."""
-    from continual.evaluate import evaluate_policy
     from continual.report import write_report
     from continual.results import RunResults, StageResult, save_results
 
@@ -460,7 +460,6 @@ def load_first_stage_policy(cfg: RunConfig, backbones):
 
     from agents.bc import load_policy
 
-    from .evaluate import EvaluationError, _check_compatible
 
     policy = load_policy(cfg.first_stage_policy, cfg.arch)
     want = asdict(PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides))
@@ -470,7 +469,7 @@ def load_first_stage_policy(cfg: RunConfig, backbones):
         raise RunError(f"first_stage_policy {cfg.first_stage_policy} was built with another policy config "
                        f"(differs in: {', '.join(diff)})")
     try:
-        _check_compatible(policy, backbones, cfg.eval_max_steps or get_preset(cfg.preset).eval_max_steps)
+        check_compatible(policy, backbones, cfg.eval_max_steps or get_preset(cfg.preset).eval_max_steps)
     except EvaluationError as e:
         raise RunError(f"first_stage_policy {cfg.first_stage_policy}: {e}") from None
     return policy
@@ -563,7 +562,6 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
     from agents.baselines import ForwardUntilBlockedPolicy, RandomPolicy
     from agents.feature_cache import backbone_id
-    from continual.evaluate import evaluate_policy
 
     check_arch(cfg.arch)
     check_split(cfg.split)

@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from continual.intervals import wilson_interval
 from continual.tables import generated_block, replace_generated_block
 
 EPISODE_KEYS = ("episode_id", "category", "house_seed", "success", "spl", "soft_spl", "steps", "distance_to_goal",
@@ -25,20 +26,10 @@ EPISODE_KEYS = ("episode_id", "category", "house_seed", "success", "spl", "soft_
 REQUIRED = ("arch", "setting", "seed", "split", "preset", "house_range", "episodes", "sr", "spl", "sr_ci95")
 
 
-def wilson_interval(successes: int, n: int, level: float = 0.95) -> list[float]:
-    """[low, high] in percent: the Wilson score interval of `successes` out of `n` (scipy.stats)."""
-    from scipy.stats import binomtest
-
-    if n <= 0:
-        raise ValueError("an interval needs at least one episode")
-    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
-    return [round(100.0 * float(ci.low), 1), round(100.0 * float(ci.high), 1)]
-
-
 def outcomes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     """successes, false stops (stop called away from the goal), time-outs (never stopped) of JSON episode
-    records, as `continual.evaluate.outcome_counts` counts them."""
-    from .evaluate import EpisodeRecord, outcome_counts
+    records, as `agents.evaluation.records.outcome_counts` counts them."""
+    from agents.evaluation.records import EpisodeRecord, outcome_counts
 
     counts = outcome_counts([EpisodeRecord(**e) for e in episodes])
     return {k: counts[k] for k in ("success", "false_stop", "timeout")}

@@ -52,8 +52,8 @@ def format_results_table(results: dict) -> str:
 
 def format_single_stage_table(summary: dict) -> str:
     """One row per policy (the trained arch and the baselines): SR / SPL / SoftSPL overall and per category,
-    then how each policy's episodes ended (`continual.evaluate.outcome_counts`)."""
-    from continual.evaluate import EpisodeRecord, format_outcomes, outcome_counts
+    then how each policy's episodes ended (`agents.evaluation.records.outcome_counts`)."""
+    from agents.evaluation.records import EpisodeRecord, format_outcomes, outcome_counts
 
     rows = summary["results"]
     cats = sorted({c for r in rows.values() for c in r["per_category"]})

@@ -79,7 +79,7 @@ class Args(DecodingOptions):
 
 
 def main(args: Args) -> None:
-    from continual.evaluate import format_table, run_evaluation
+    from agents.evaluation import format_table, run_evaluation
 
     baseline_kwargs = {"random": {"seed": args.seed, "stop_prob": args.stop_prob},
                        "forward": {"seed": args.seed, "stop_after": args.stop_after},

@@ -16,10 +16,12 @@ from tiny_models import TINY_POLICY, random_heads, tiny_backbone_config
 from agents.backbones import save_backbones, small_backbones
 from agents.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
 from agents.bc import load_policy, save_policy
+from agents.evaluation import EvalResult, EvaluationError, evaluate_policy, format_table
+from agents.evaluation.episodes import resolve_stages
+from agents.evaluation.workers import partition
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from cnav_sapien.constants import STOP
-from continual.evaluate import EvalResult, EvaluationError, evaluate_policy, format_table, partition, resolve_stages
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = 32
@@ -306,7 +308,7 @@ def test_cli_errors_are_one_line(tmp_path, args, message):
 
 
 def test_outcome_counts_split_failures_into_false_stops_and_time_outs():
-    from continual.evaluate import EpisodeRecord, format_outcomes, outcome_counts
+    from agents.evaluation.records import EpisodeRecord, format_outcomes, outcome_counts
 
     def record(success, called_stop, distance, steps):
         return EpisodeRecord(episode_id="e", category="bed", house_seed=1, success=success, spl=0.0, soft_spl=0.0,

@@ -17,7 +17,6 @@ from agents.frontier import FrontierConfig, FrontierExplorer, FrontierPolicy, Go
 from agents.point_map import MapConfig, MapError, PointMap
 from cnav_sapien.constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
 
-
 WALL_HEIGHT_M = 2.6
 BITMAP_M = 0.01
 
@@ -171,9 +170,10 @@ def test_frontier_in_the_evaluation_loop_on_tiny_maps_the_house_as_it_is(tmp_pat
     import open3d as o3d
     from scipy import ndimage
 
+    from agents.evaluation import run_evaluation
+    from agents.evaluation.episodes import eval_episodes
     from cnav_sapien.presets import get_preset
     from cnav_sapien.scenes.cache import load_house
-    from continual.evaluate import eval_episodes, run_evaluation
 
     result = run_evaluation(baseline="frontier", baseline_kwargs={"pointcloud_dir": str(tmp_path)}, split="hm3d",
                             preset="tiny", stages=[1], categories=["bed"], episodes_limit=1, max_steps=24,
@@ -182,7 +182,8 @@ def test_frontier_in_the_evaluation_loop_on_tiny_maps_the_house_as_it_is(tmp_pat
     assert record.steps <= 24
     assert (tmp_path / f"{record.episode_id}.png").stat().st_size > 1000
     pts = np.asarray(o3d.io.read_point_cloud(str(tmp_path / f"{record.episode_id}.ply")).points)
-    (ep,) = [e for e in eval_episodes("hm3d", "tiny", [1], ["bed"], episodes_limit=1) if e.episode_id == record.episode_id]
+    (ep,) = [e for e in eval_episodes("hm3d", "tiny", [1], ["bed"], episodes_limit=1)
+             if e.episode_id == record.episode_id]
     preset = get_preset("tiny")
     grid = load_house(ep.house_seed, preset.house, preset.library).geo.grid
     pts = pts[(pts[:, 2] > 0.2) & (pts[:, 2] < 0.9) & (np.hypot(pts[:, 0], pts[:, 1]) < 5.0)]

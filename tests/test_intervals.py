@@ -179,7 +179,7 @@ def test_per_episode_records_are_validated(tmp_path):
 
 def test_evaluation_keeps_per_episode_records_for_the_results():
     """`aggregate` (the evaluation's per-category results) carries the episodes into StageResult.from_eval."""
-    from continual.evaluate import EpisodeRecord, aggregate
+    from agents.evaluation.records import EpisodeRecord, aggregate
 
     def record(i: int, category: str, success: bool) -> EpisodeRecord:
         return EpisodeRecord(episode_id=f"e{i}", category=category, house_seed=1, success=success,

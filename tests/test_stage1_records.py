@@ -7,14 +7,8 @@ import math
 
 import pytest
 
-from continual.stage1_records import (
-    REQUIRED,
-    outcomes,
-    read_stage1_records,
-    stage1_summary,
-    wilson_interval,
-    write_stage1_record,
-)
+from continual.intervals import wilson_interval
+from continual.stage1_records import REQUIRED, outcomes, read_stage1_records, stage1_summary, write_stage1_record
 
 
 def _closed_form_wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

@@ -14,7 +14,7 @@ import numpy as np
 import sapien
 from transforms3d.euler import euler2quat
 
-from ..assets import get_library
+from ..libraries import get_library
 from ..scenes.spec import SceneSpec
 from ..textures import num_variants, tiled_box_shape
 

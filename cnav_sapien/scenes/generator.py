@@ -20,7 +20,8 @@ import numpy as np
 from shapely.geometry import Polygon, box
 from shapely.prepared import prep
 
-from ..assets import AssetLibrary, get_library
+from ..assets import AssetLibrary
+from ..libraries import get_library
 from ..splits import house_range_of
 from .spec import Door, Light, ObjectSpec, Room, SceneSpec, Wall
 

@@ -15,7 +15,7 @@ def _box_walls(x0: float, y0: float, x1: float, y1: float) -> list[Wall]:
 
 
 def _object(category: str, x: float, y: float, yaw: float, library: str = "procedural") -> ObjectSpec:
-    from ..assets import get_library
+    from ..libraries import get_library
 
     info = get_library(library).models(category, "train")[0]
     return ObjectSpec(0, category, info.model_id, 0, x, y, 0.0, yaw, size=info.size)
