@@ -66,6 +66,9 @@ class FrontierConfig:
     """turns of 30 degrees at the start of an episode (12: a full look around)"""
     inflate_m: float = 0.25
     """obstacles grown by this for planning: the robot's radius (0.18 m) and a margin for the 10 cm cells"""
+    tight_inflate_m: float = 0.1
+    """the inflation tried when no frontier is reachable at `inflate_m` (the env's collision check is exact, so a
+    path that brushes an obstacle may still be walkable), before the agent gives up"""
     min_frontier_cells: int = 3
     """smaller frontier groups are noise (a cell the depth missed), not a way into unknown space"""
     frontier_reached_m: float = 0.4
@@ -101,7 +104,7 @@ class FrontierConfig:
         if self.scoring not in FRONTIER_SCORINGS:
             raise MapError(f"FrontierConfig.scoring must be one of {', '.join(FRONTIER_SCORINGS)}, got "
                            f"{self.scoring!r}")
-        for name in ("inflate_m", "lookahead_m", "goal_radius_m", "stop_distance_m", "sighting_window_m",
+        for name in ("inflate_m", "tight_inflate_m", "lookahead_m", "goal_radius_m", "stop_distance_m", "sighting_window_m",
                      "frontier_reached_m"):
             if not float(getattr(self, name)) > 0:
                 raise MapError(f"FrontierConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -233,6 +236,10 @@ class FrontierExplorer:
                 return action
         self._looking = 0
         target = self._frontier_target(plan, x, y)
+        if target is None and c.tight_inflate_m < c.inflate_m:
+            # a doorway narrowed by a few noisy cells (or a refused move) can close the map at full inflation
+            plan = self._plan(x, y, c.tight_inflate_m)
+            target = self._frontier_target(plan, x, y)
         if target is None:
             self.outcome = "no_frontier"
             return STOP
@@ -306,8 +313,10 @@ class FrontierExplorer:
         return best
 
     # ------------------------------------------------------------------------------------------------ plan
-    def _plan(self, x: float, y: float) -> _Plan:
-        """Dijkstra from the agent over its traversable cells, in the window of known cells (+ a margin)."""
+    def _plan(self, x: float, y: float, inflate_m: float | None = None) -> _Plan:
+        """Dijkstra from the agent over its traversable cells (obstacles grown by `inflate_m`, default the
+        config's), in the window of known cells (+ a margin)."""
+        inflate_m = self.config.inflate_m if inflate_m is None else inflate_m
         m = self.map
         known = m.explored
         ii, jj = np.nonzero(known)
@@ -317,7 +326,7 @@ class FrontierExplorer:
         lo_i, hi_i = max(min(ii.min(), ax) - margin, 0), min(max(ii.max(), ax) + margin + 1, n)
         lo_j, hi_j = max(min(jj.min(), ay) - margin, 0), min(max(jj.max(), ay) + margin + 1, n)
         free = m.free[lo_i:hi_i, lo_j:hi_j] & ~m.obstacle[lo_i:hi_i, lo_j:hi_j]
-        r = self.config.inflate_m / m.config.cell_m
+        r = inflate_m / m.config.cell_m
         k = int(math.ceil(r))
         disc = np.hypot(*np.mgrid[-k:k + 1, -k:k + 1]) <= r
         blocked = ndimage.binary_dilation(m.obstacle[lo_i:hi_i, lo_j:hi_j], structure=disc)
@@ -325,7 +334,7 @@ class FrontierExplorer:
         si, sj = ax - lo_i, ay - lo_j
         # the agent stands there, whatever the map says, and may start (or be pushed) closer to an obstacle than
         # the inflation: open the free cells around it so that it can plan its way out
-        reach = int(math.ceil((self.config.inflate_m + m.config.cell_m) / m.config.cell_m))
+        reach = int(math.ceil((inflate_m + m.config.cell_m) / m.config.cell_m))
         near = np.zeros_like(traversable)
         near[max(si - reach, 0):si + reach + 1, max(sj - reach, 0):sj + reach + 1] = True
         traversable |= near & free
