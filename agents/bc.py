@@ -103,7 +103,7 @@ def teacher_forced_metrics(policy: NavPolicy, batches: Iterable[Mapping[str, tor
 def progress_targets(mask: torch.Tensor, horizon: float) -> torch.Tensor:
     """Goal proximity [B, T] of whole (right-padded) trajectories: exp(-(steps left until the final `stop`) /
     horizon), 1 at the stop frame; 0 on padding. Rows must end at their trajectory's stop (as
-    `continual.strategies.base.TrajectoryBatches` gives them: a random start crops the front only)."""
+    `agents.batches.TrajectoryBatches` gives them: a random start crops the front only)."""
     mask = mask.bool()
     lengths = mask.sum(1, keepdim=True)
     t = torch.arange(mask.shape[1], device=mask.device).unsqueeze(0)

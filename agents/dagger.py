@@ -41,7 +41,20 @@ import torch
 from tensordict import TensorDict
 
 from cnav_sapien.constants import STOP
-from cnav_sapien.episodes import Episode
+from cnav_sapien.episodes import Episode, get_episodes
+from cnav_sapien.expert import EXPERTS
+from cnav_sapien.fileio import atomic_write_bytes
+from cnav_sapien.presets import get_preset
+from cnav_sapien.splits import check_split, check_stage, stage_categories
+
+from .bc import load_policy, save_policy, train_bc
+from .evaluation import evaluate_policy
+from .evaluation.api import rollout_episodes
+from .evaluation.records import EvalResult, format_outcomes, outcome_counts
+from .evaluation.rollout import check_compatible
+from .feature_cache import FeatureCache, backbone_id, write_feature_cache
+from .stage_data import FeatureStageData
+from .training import StageDataConfig, learning_rate, load_backbones_for, resolve_demo_noise, stage_features
 
 ON_POLICY_ID = 100_000_000
 ROUND_STRIDE = 1_000_000
@@ -125,10 +138,6 @@ def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: 
                       progress: bool = True, desc: str = "dagger") -> tuple[list, list[TensorDict], float]:
     """Roll `policy` out (greedy) on train-house `episodes`, recording every step's inputs with the expert's
     label: (episode records, trajectories in episode order, seconds). Same rollout code as evaluation."""
-    from agents.evaluation.api import rollout_episodes
-    from agents.evaluation.rollout import check_compatible
-    from cnav_sapien.presets import get_preset
-
     check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
     return rollout_episodes(policy, backbones, episodes, split=split, preset=preset, workers=workers,
                             max_steps=max_steps, seed=seed, library=library, progress=progress,
@@ -173,10 +182,6 @@ class DaggerConfig:
 
 
 def _check(cfg: DaggerConfig) -> None:
-    from cnav_sapien.expert import EXPERTS
-    from cnav_sapien.presets import get_preset
-    from cnav_sapien.splits import check_split, check_stage
-
     check_split(cfg.split)
     check_stage(cfg.stage)
     get_preset(cfg.preset)
@@ -207,8 +212,6 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
     elif out.exists() and any(out.iterdir()):
         raise DaggerError(f"{out} holds something else (no config.json); choose another --out")
     else:
-        from cnav_sapien.fileio import atomic_write_bytes
-
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(config_path, json.dumps(cfg.identity(), indent=1).encode())
     return out
@@ -216,27 +219,16 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
 
 def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     """Run (or resume) `cfg.rounds` DAgger rounds; returns {"rounds": [per-round summary, ...], ...}."""
-    from agents.bc import load_policy, save_policy, train_bc
-    from agents.evaluation import evaluate_policy
-    from agents.evaluation.rollout import check_compatible
-    from agents.feature_cache import FeatureCache, backbone_id, write_feature_cache
-    from cnav_sapien.episodes import get_episodes
-    from cnav_sapien.fileio import atomic_write_bytes
-    from cnav_sapien.presets import get_preset
-    from cnav_sapien.splits import stage_categories
-
-    from .runner import RunConfig, _learning_rate, load_backbones_for, resolve_demo_noise, stage_features
-    from .stage_data import FeatureStageData
-
     _check(cfg)
     preset = get_preset(cfg.preset)
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
     out = _prepare_dir(cfg)
     torch.set_num_threads(1)
-    run_cfg = RunConfig(arch=policy.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                        collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
-                        demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
-                        length_buckets=cfg.length_buckets, lr=cfg.lr)
+    run_cfg = StageDataConfig(arch=policy.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
+                              collect_workers=cfg.collect_workers,
+                              demo_noise=resolve_demo_noise(cfg.demo_noise, preset), demo_expert=cfg.demo_expert,
+                              library=cfg.library, backbones=cfg.backbones,
+                              length_buckets=cfg.length_buckets, lr=cfg.lr)
     backbones = load_backbones_for(run_cfg)
     max_steps = cfg.max_steps or preset.eval_max_steps
     check_compatible(policy, backbones, max(max_steps, preset.eval_max_steps))  # before any data work
@@ -276,7 +268,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                                 length_buckets=cfg.length_buckets, extra=caches)
         steps = cfg.epochs * len(data.batches(batch_size))
         torch.manual_seed(cfg.seed + r)
-        log = train_bc(policy, lambda data=data: data.batches(batch_size), steps=steps, lr=_learning_rate(run_cfg),
+        log = train_bc(policy, lambda data=data: data.batches(batch_size), steps=steps, lr=learning_rate(run_cfg),
                        progress=progress)
         policy.eval()
         save_policy(round_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
@@ -294,8 +286,6 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
 def format_dagger_table(summary: dict) -> str:
     """One row per round: collection (rollout SR with interventions, labelled steps, disagreement, false stops
     overridden) and the evaluation of the round's policy."""
-    from agents.evaluation.records import EvalResult, format_outcomes, outcome_counts
-
     rows = summary["rounds"]
     if not rows:
         return "no rounds"

@@ -1,8 +1,8 @@
-"""`StageData` over a stage's cached features: what the strategies and `train_bc` read.
+"""A stage's cached features as training data: what `train_bc` and the continual strategies read.
 
-Implements the protocol of `continual.strategies.base.StageData` (and `CumulativeStageData` through
-`previous`) on a `agents.feature_cache.FeatureCache`: whole trajectories, right-padded into `[B, T]`
-batches with `mask`, reshuffled every epoch from a seeded generator.
+Has what the strategies' `StageData` protocol asks (and `CumulativeStageData` through `previous`), on an
+`agents.feature_cache.FeatureCache`: whole trajectories, right-padded into `[B, T]` batches with `mask`,
+reshuffled every epoch from a seeded generator.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from agents.feature_cache import FeatureCache
 
-from .strategies.base import StageData, TrajectoryBatches
+from .batches import TrajectoryBatches
 
 DROP_KEYS = ("step",)
 
@@ -23,11 +23,11 @@ class FeatureStageData:
     """The trajectories of one cached stage (`with_bev`: keep the BEV maps, for the bev arch).
 
     `extra`: more caches whose trajectories train alongside the stage's own (the labelled on-policy states of
-    `continual.dagger`); `cache` stays the stage's demonstrations (what replay-size accounting reads).
+    `agents.dagger`); `cache` stays the stage's demonstrations (what replay-size accounting reads).
     `traj_ids`: keep only the stage's trajectories with these ids (a held-out split; `extra` is kept whole).
     """
 
-    def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[StageData] = (),
+    def __init__(self, cache: FeatureCache, *, with_bev: bool = False, previous: Sequence[FeatureStageData] = (),
                  seed: int = 0, max_len: int | None = None, random_start: float = 0.0, length_buckets: int = 0,
                  extra: Sequence[FeatureCache] = (), traj_ids: Collection[int] | None = None):
         for c in (cache, *extra):

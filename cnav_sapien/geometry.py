@@ -1,6 +1,6 @@
 """Planar angle helpers shared by the env, the expert and the training-time pose transforms.
 
-One formula in one place: the env's compass, the expert's plan and `continual.random_start`'s re-expressed
+One formula in one place: the env's compass, the expert's plan and `agents.random_start`'s re-expressed
 compass must wrap identically, or a cropped trajectory would not look like one the env produced.
 """
 

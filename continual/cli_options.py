@@ -58,7 +58,7 @@ class TrainingOptions:
 
     def policy_overrides(self) -> dict:
         """The `PolicyConfig` fields these options change, only where not default (`continual.runner`)."""
-        from continual.runner import policy_overrides
+        from agents.training import policy_overrides
 
         return policy_overrides(feature_dropout=self.feature_dropout, progress_loss=self.progress_loss,
                                 goal_cues=self.goal_cues)

@@ -22,23 +22,30 @@ import torch
 
 from agents.bc import load_policy, save_policy, train_bc
 from agents.evaluation import EvaluationError, evaluate_policy
-from agents.evaluation.rollout import check_compatible, check_decoding
+from agents.evaluation.rollout import check_compatible
 from agents.policy import PolicyConfig
-from agents.registry import check_arch, make_policy
-from cnav_sapien.assets import data_root
-from cnav_sapien.constants import PAPER, constants_as_dict
-from cnav_sapien.expert import EXPERTS
-from cnav_sapien.fileio import atomic_write_bytes, directory_lock, file_sha256
+from agents.registry import check_arch
+from agents.stage_data import FeatureStageData
+from agents.training import (
+    TrainingError,
+    check_training_options,
+    goal_detector_for,
+    learning_rate,
+    load_backbones_for,
+    new_policy,
+    resolve_demo_noise,
+    stage_features,
+    train_steps,
+)
+from cnav_sapien.constants import constants_as_dict
+from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
-from .stage_data import FeatureStageData
 from .strategies import load_strategy, make_strategy, parse_ablations, resolve_method
 
-FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
 
-
-class RunError(ValueError):
+class RunError(TrainingError):
     """A bad run configuration or a run folder that belongs to another configuration."""
 
 
@@ -62,8 +69,8 @@ class RunConfig:
     collect_workers: int = 1
     demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
     demo_expert: str = "shortest"  # who acted in the demonstrations: cnav_sapien.expert.EXPERTS
-    random_start: float = 0.0  # P(a training trajectory starts at a random frame): continual.random_start
-    length_buckets: int = 0  # batches sorted by length in groups of this many (0: off): TrajectoryBatches
+    random_start: float = 0.0  # P(a training trajectory starts at a random frame): agents.random_start
+    length_buckets: int = 0  # batches sorted by length in groups of this many (0: off): agents.batches
     eval_workers: int = 1
     eval_episodes_per_category: int | None = None  # None: all of the preset's
     eval_max_steps: int | None = None  # None: the preset's
@@ -110,43 +117,6 @@ class RunConfig:
             # its content, not its path: a moved checkpoint still resumes, one replaced in place does not
             d["first_stage_policy_sha256"] = file_sha256(path, 16) if Path(path).is_file() else None
         return d
-
-
-def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False) -> dict:
-    """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults (so a
-    run without them keeps the identity of run folders written before the options existed)."""
-    given = {"feature_dropout": feature_dropout, "progress_loss": progress_loss, "goal_cues": goal_cues}
-    return {k: v for k, v in given.items() if v}
-
-
-def resolve_demo_noise(noise: float | None, preset) -> float:
-    """The run's DART noise: the preset's unless given; in [0, 1)."""
-    noise = preset.demo_noise if noise is None else float(noise)
-    if not 0.0 <= noise < 1.0:
-        raise RunError(f"demo_noise must be in [0, 1) (got {noise})")
-    return noise
-
-
-def check_random_start(probability: float) -> None:
-    """One line for a random-start probability outside [0, 1] (before any data is loaded)."""
-    if not 0.0 <= probability <= 1.0:
-        raise RunError(f"random_start must be in [0, 1] (got {probability})")
-
-
-def check_training_options(cfg: RunConfig | SingleStageConfig) -> None:
-    """The options a stage run and a single-stage run share: random start, decoding, policy overrides.
-
-    Checked before any work so that a bad value is one line, not a failure after collection or training.
-    """
-    check_random_start(cfg.random_start)
-    check_decoding(cfg.decoding, cfg.temperature, cfg.stop_threshold, cfg.stop_gate)
-    if cfg.stop_gate > 0 and not cfg.policy_overrides.get("goal_cues"):
-        raise RunError("a stop gate needs a policy with goal cues (--goal-cues): its goal detector decides")
-    if not isinstance(cfg.length_buckets, int) or cfg.length_buckets < 0:
-        raise RunError(f"length_buckets must be an integer >= 0 (got {cfg.length_buckets!r})")
-    if cfg.demo_expert not in EXPERTS:
-        raise RunError(f"unknown demo_expert {cfg.demo_expert!r} (expected one of: {', '.join(EXPERTS)})")
-    PolicyConfig.from_dict(cfg.policy_overrides)  # unknown keys or bad values
 
 
 def validate(cfg: RunConfig) -> RunConfig:
@@ -209,73 +179,6 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
         _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict(),
                                   "backbones_id": backbones_id})
     return run_dir
-
-
-def backbones_dir(cfg: RunConfig | SingleStageConfig) -> Path:
-    from agents.pretrain import DEFAULT_BACKBONES_DIR
-
-    return Path(cfg.backbones) if cfg.backbones else DEFAULT_BACKBONES_DIR
-
-
-def load_backbones_for(cfg: RunConfig):
-    from agents.backbones import load_backbones
-
-    return load_backbones(backbones_dir(cfg))
-
-
-def goal_detector_for(cfg: RunConfig | SingleStageConfig) -> dict | None:
-    """The goal detector fitted to the run's backbones when its policy has goal cues (checked before any data
-    is collected or encoded, so a missing detector is one line up front), else None."""
-    from agents.goal_cues import load_goal_detector
-
-    return load_goal_detector(backbones_dir(cfg)) if cfg.policy_overrides.get("goal_cues") else None
-
-
-def new_policy(arch: str, backbones, overrides: dict, detector: dict | None):
-    """A freshly initialised policy for features of `backbones`, its goal detector filled when it has one."""
-    policy = make_policy(arch, PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **overrides))
-    if detector is not None:
-        policy.encoder.goal_detector.load_heads(detector)
-    return policy
-
-
-def feature_cache_dir(cfg: RunConfig, stage: int, backbones_id: str) -> Path:
-    """`data/features/<split>/<preset>[-<expert>]/<backbones id>/stage_<k>`: the stage's encoded demonstrations."""
-    preset_dir = cfg.preset if cfg.demo_expert == "shortest" else f"{cfg.preset}-{cfg.demo_expert}"
-    return data_root() / "features" / cfg.split / preset_dir / backbones_id / f"stage_{stage}"
-
-
-def stage_features(cfg: RunConfig, stage: int, backbones) -> FeatureStageData:
-    """Demonstrations of `stage` (collected if missing) encoded by `backbones` (cached)."""
-    from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
-    from cnav_sapien.demos import DemoError, collect_stage, load_stage
-
-    demo_args = dict(noise=cfg.demo_noise, expert=cfg.demo_expert)
-    try:
-        demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
-    except FileNotFoundError:
-        try:
-            collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
-        except DemoError:  # a run of another seed collected the stage while this one waited for the folder's
-            pass  # lock: use its demonstrations, as a run started after it does (load_stage checks them)
-        demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
-    cache_dir = feature_cache_dir(cfg, stage, backbone_id(backbones))
-    source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
-    # one encoder per backbone folder at a time: a second run (another method on the same stage) waits, then
-    # loads the cache the first one built instead of encoding the same frames again
-    folder = cache_dir.parent
-    with directory_lock(folder, waiting=f"waiting for another process encoding features in {folder}"):
-        cache = None
-        if (cache_dir / "index.json").exists():
-            cache = FeatureCache(cache_dir)
-            if cache.meta.get("source") != source:
-                cache = None
-        if cache is None:
-            build_feature_cache(demos.iter_trajectories(), backbones, cache_dir, source=source,
-                                total=demos.num_trajectories() if hasattr(demos, "num_trajectories") else None)
-            cache = FeatureCache(cache_dir)
-    return FeatureStageData(cache, with_bev=cfg.arch == "bev", seed=cfg.seed + stage, random_start=cfg.random_start,
-                            length_buckets=cfg.length_buckets)
 
 
 def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_size: int, per_category: int) -> int:
@@ -345,8 +248,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             log = {"steps": 0, "final": {}, "history": []}
         else:
             batch_size = cfg.batch_size or preset.batch_size
-            steps = _train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
-            lr = _learning_rate(cfg)
+            steps = train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
+            lr = learning_rate(cfg)
             log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
                            lr=lr, extra_loss=strategy.extra_loss, progress=progress)
         strategy.after_stage(k, policy, data)
@@ -456,11 +359,6 @@ def load_first_stage_policy(cfg: RunConfig, backbones):
     the policy config the run builds (backbone sizes and `policy_overrides` such as goal cues) and, where the
     checkpoint records them, the run's backbones. Why: a stronger stage-1 policy trained outside the stage
     runner (e.g. `scripts/dagger.py`) can then start every method's continual run from the same point."""
-    from dataclasses import asdict
-
-    from agents.bc import load_policy
-
-
     policy = load_policy(cfg.first_stage_policy, cfg.arch)
     want = asdict(PolicyConfig(rgb_dim=backbones.rgb_dim, depth_dim=backbones.depth_dim, **cfg.policy_overrides))
     have = asdict(policy.config)
@@ -473,18 +371,6 @@ def load_first_stage_policy(cfg: RunConfig, backbones):
     except EvaluationError as e:
         raise RunError(f"first_stage_policy {cfg.first_stage_policy}: {e}") from None
     return policy
-
-
-def _train_steps(cfg: RunConfig | SingleStageConfig, preset, epoch_batches: int) -> int:
-    """Optimiser steps of one stage: epochs x batches per epoch, capped by the run's or the preset's cap."""
-    steps = (cfg.epochs or preset.epochs) * epoch_batches
-    cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
-    return max(1, min(steps, cap) if cap is not None else steps)
-
-
-def _learning_rate(cfg: RunConfig | SingleStageConfig) -> float:
-    """The run's lr, else the paper's (1e-4 for the LLM decoder, 3e-4 otherwise)."""
-    return cfg.lr if cfg.lr is not None else (PAPER.lr_llm if cfg.arch == "llm" else PAPER.lr)
 
 
 def _per_category(cfg: RunConfig, preset) -> int:
@@ -501,127 +387,3 @@ def _strategy_options(cfg: RunConfig, preset) -> dict:
     if "kd_distance" in names:
         opts["kd_distance"] = kd_distance_for_split(cfg.split)
     return opts
-
-
-
-@dataclass
-class SingleStageConfig:
-    """Train one architecture on one stage and evaluate it (no continual learning)."""
-
-    arch: str = "transformer"
-    split: str = "hm3d"
-    stage: int = 1
-    preset: str = "tiny"
-    seed: int = 0
-    out: str = "runs"
-    epochs: int | None = None
-    max_train_steps: int | None = None
-    batch_size: int | None = None  # None: the preset's
-    lr: float | None = None
-    collect_workers: int = 1
-    demo_noise: float | None = None  # None: the preset's
-    demo_expert: str = "shortest"
-    random_start: float = 0.0
-    length_buckets: int = 0
-    eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
-    eval_workers: int = 1
-    eval_episodes_per_category: int | None = None
-    library: str | None = None
-    backbones: str | None = None
-    baselines: bool = True
-    torch_threads: int = 1
-    policy_overrides: dict = field(default_factory=dict)
-    decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
-    temperature: float = 1.0
-    stop_threshold: float = 0.0
-    stop_gate: float = 0.0
-    holdout_houses: int = 0  # train houses held out of training: the lowest held-out BC loss picks the weights
-    validate_every: int | None = None  # steps between held-out checks (None: once per epoch)
-
-
-def holdout_split(cfg: RunConfig, stage: int, data: FeatureStageData, houses: int
-                  ) -> tuple[FeatureStageData, FeatureStageData, list[int]]:
-    """The stage's trajectories split by house: those of the last `houses` train houses (by seed) held out,
-    the rest for training. Why by house: a held-out trajectory from a trained-on house would reward memorising
-    the house. Returns (train, held_out, held-out house seeds)."""
-    from cnav_sapien.demos import load_stage
-
-    demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise, expert=cfg.demo_expert)
-    house_of = demos.trajectory_houses()
-    seeds = sorted(set(house_of.values()))
-    if not 0 < houses < len(seeds):
-        raise RunError(f"holdout_houses must be between 1 and {len(seeds) - 1} (the stage has {len(seeds)} "
-                       f"train houses), got {houses}")
-    held = set(seeds[-houses:])
-    held_ids = [t for t, h in house_of.items() if h in held]
-    train_ids = [t for t, h in house_of.items() if h not in held]
-    return data.subset(train_ids), data.subset(held_ids), sorted(held)
-
-
-def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
-    """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
-    from agents.baselines import ForwardUntilBlockedPolicy, RandomPolicy
-    from agents.feature_cache import backbone_id
-
-    check_arch(cfg.arch)
-    check_split(cfg.split)
-    preset = get_preset(cfg.preset)
-    if cfg.eval_house_range not in ("eval", "val"):
-        raise RunError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
-    check_training_options(cfg)
-    if not 0 <= cfg.holdout_houses < preset.train_houses:  # before any work; holdout_split checks the demos
-        raise RunError(f"holdout_houses must be between 1 and {preset.train_houses - 1} (0: off), "
-                       f"got {cfg.holdout_houses}")
-    categories = list(stage_categories(cfg.split, cfg.stage))
-    torch.set_num_threads(cfg.torch_threads)
-    run_cfg = RunConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                        collect_workers=cfg.collect_workers, demo_noise=resolve_demo_noise(cfg.demo_noise, preset),
-                        demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
-                        random_start=cfg.random_start, length_buckets=cfg.length_buckets)
-    torch.manual_seed(cfg.seed)
-    backbones = load_backbones_for(run_cfg)
-    detector = goal_detector_for(cfg)
-    data = stage_features(run_cfg, cfg.stage, backbones)
-    batch_size = cfg.batch_size or preset.batch_size
-    held_out_houses: list[int] = []
-    validate = None
-    if cfg.holdout_houses:
-        from agents.bc import teacher_forced_metrics
-
-        data, held_out, held_out_houses = holdout_split(run_cfg, cfg.stage, data, cfg.holdout_houses)
-        validate = lambda p: teacher_forced_metrics(p, held_out.batches(batch_size))["bc_loss"]  # noqa: E731
-    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
-    epoch_batches = len(data.batches(batch_size))
-    steps = _train_steps(cfg, preset, epoch_batches)
-    lr = _learning_rate(cfg)
-    log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress,
-                   validate=validate, validate_every=cfg.validate_every or epoch_batches)
-    policy.eval()
-    out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_policy(out_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
-    kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
-                  max_steps=preset.eval_max_steps,
-                  seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
-                  progress=progress, house_range=cfg.eval_house_range)
-    rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
-                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate, **kwargs)}
-    if cfg.baselines:
-        rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
-        rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
-                                          backbones, **kwargs)
-    summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
-               "demo_noise": run_cfg.demo_noise, "demo_expert": cfg.demo_expert, "random_start": cfg.random_start,
-               "length_buckets": cfg.length_buckets,
-               "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
-               "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
-               "stop_gate": cfg.stop_gate,
-               "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
-               "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
-               "train_frames": data.frames(), "trajectories": len(data),
-               "results": {name: r.to_json() for name, r in rows.items()}}
-    if validate is not None:
-        summary.update(holdout_houses=held_out_houses, validation=log["validation"], best_step=log["best_step"],
-                       best_val_loss=log["best_val_loss"])
-    _write_json(out_dir / "summary.json", summary)
-    return summary

@@ -66,7 +66,7 @@ class Args(DemoOptions):
 
 
 def main(args: Args) -> None:
-    from continual.dagger import DaggerConfig, format_dagger_table, run_dagger
+    from agents.dagger import DaggerConfig, format_dagger_table, run_dagger
 
     cfg = DaggerConfig(**{k: v for k, v in vars(args).items() if k != "json"})
     summary = run_dagger(cfg)

@@ -43,16 +43,16 @@ class Args(DemoOptions):
 def main(args: Args) -> None:
     import torch
 
+    from agents.batches import TrajectoryBatches
     from agents.bc import load_policy, teacher_forced_metrics
+    from agents.training import StageDataConfig, load_backbones_for, resolve_demo_noise, stage_features
     from cnav_sapien.presets import get_preset
-    from continual.runner import RunConfig, load_backbones_for, resolve_demo_noise, stage_features
-    from continual.strategies.base import TrajectoryBatches
 
     torch.set_num_threads(1)
     policy = load_policy(args.checkpoint)
-    cfg = RunConfig(arch=policy.arch, split=args.split, preset=args.preset, backbones=args.backbones,
-                    demo_noise=resolve_demo_noise(args.demo_noise, get_preset(args.preset)),
-                    demo_expert=args.demo_expert)
+    cfg = StageDataConfig(arch=policy.arch, split=args.split, preset=args.preset, backbones=args.backbones,
+                          demo_noise=resolve_demo_noise(args.demo_noise, get_preset(args.preset)),
+                          demo_expert=args.demo_expert)
     backbones = load_backbones_for(cfg)
     if (policy.config.rgb_dim, policy.config.depth_dim) != (backbones.rgb_dim, backbones.depth_dim):
         raise ValueError(f"{args.checkpoint} takes features of size {policy.config.rgb_dim}/{policy.config.depth_dim}, "

@@ -53,7 +53,7 @@ class Args(TrainingOptions, DemoOptions, DecodingOptions):
 
 
 def main(args: Args) -> None:
-    from continual.runner import SingleStageConfig, train_single_stage
+    from agents.single_stage import SingleStageConfig, train_single_stage
     from continual.tables import format_single_stage_table
 
     summary = train_single_stage(SingleStageConfig(

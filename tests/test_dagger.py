@@ -1,4 +1,4 @@
-"""DAgger (`continual.dagger`): on-policy states labelled by the expert, in the format of the demonstrations.
+"""DAgger (`agents.dagger`): on-policy states labelled by the expert, in the format of the demonstrations.
 
 The strongest check: a collection that always executes the expert's action (beta = 1) walks the expert's own
 path, so its recorded labels and policy inputs equal the noise-free demonstration of the same episode and
@@ -14,10 +14,7 @@ import torch
 from tiny_models import TINY_POLICY, tiny_backbone_config
 
 from agents.backbones import small_backbones
-from agents.registry import make_policy
-from cnav_sapien.constants import MOVE_FORWARD, STOP, TURN_LEFT
-from cnav_sapien.episodes import get_episodes
-from continual.dagger import (
+from agents.dagger import (
     DaggerError,
     OnPolicyLabels,
     collect_on_policy,
@@ -25,6 +22,9 @@ from continual.dagger import (
     on_policy_stats,
     spread_episodes,
 )
+from agents.registry import make_policy
+from cnav_sapien.constants import MOVE_FORWARD, STOP, TURN_LEFT
+from cnav_sapien.episodes import get_episodes
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -171,7 +171,7 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
                                                                       monkeypatch):
     from agents.backbones import save_backbones
     from agents.bc import load_policy, save_policy
-    from continual.dagger import DaggerConfig, _prepare_dir, format_dagger_table, run_dagger
+    from agents.dagger import DaggerConfig, _prepare_dir, format_dagger_table, run_dagger
 
     monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
     save_backbones(tmp_path / "backbones", backbones)
@@ -193,7 +193,7 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
                                                         strict=True))
     assert "round" in format_dagger_table(summary)
     # a finished round is not redone: resuming returns the stored round without rolling anything out
-    monkeypatch.setattr("continual.dagger.collect_on_policy", lambda *a, **k: pytest.fail("collected again"))
+    monkeypatch.setattr("agents.dagger.collect_on_policy", lambda *a, **k: pytest.fail("collected again"))
     again = run_dagger(cfg, progress=False)
     assert json.dumps(again["rounds"]) == json.dumps(summary["rounds"])
     # asking for more rounds extends the run; so does a folder written when `rounds` was part of its identity

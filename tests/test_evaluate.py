@@ -91,7 +91,8 @@ def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbon
     """A policy that wants to stop at once: with its detector sure the goal is in view the gate lets it stop;
     with the detector sure it is not, the gate makes it walk to max_steps. A gate on a policy without goal
     cues, or outside [0, 1), is one line (also from a run config, before any work)."""
-    from continual.runner import RunConfig, RunError, check_training_options
+    from agents.training import TrainingError, check_training_options
+    from continual.runner import RunConfig
 
     policy = cue_policy(stop_bias=30.0)
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=5, episodes_limit=2, image_size=IMAGE,
@@ -110,7 +111,7 @@ def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbon
         evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
     with pytest.raises(EvaluationError, match=r"stop gate must be in \[0, 1\)"):
         evaluate_policy(policy, backbones, **{**kwargs, "stop_gate": 1.0})
-    with pytest.raises(RunError, match="needs a policy with goal cues"):
+    with pytest.raises(TrainingError, match="needs a policy with goal cues"):
         check_training_options(RunConfig(stop_gate=0.3))
     assert "stop_gate" not in RunConfig().identity() and RunConfig(stop_gate=0.3).identity()["stop_gate"] == 0.3
 

@@ -167,7 +167,8 @@ def test_load_goal_cues_from_a_backbones_folder(tmp_path):
 
 
 def test_runs_ask_for_the_detector_before_any_work(tmp_path):
-    from continual.runner import SingleStageConfig, goal_detector_for, policy_overrides
+    from agents.single_stage import SingleStageConfig
+    from agents.training import goal_detector_for, policy_overrides
 
     assert policy_overrides() == {} and policy_overrides(goal_cues=True) == {"goal_cues": True}
     save_backbones(tmp_path, small_backbones(SMALL))

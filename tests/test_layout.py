@@ -132,7 +132,7 @@ def test_imports_go_one_way():
         assert not bad, f"{name} imports {bad} (allowed: continual -> agents -> cnav_sapien)"
 
 
-def test_continual_holds_no_evaluation_rollout_or_baseline_module():
+def test_continual_holds_no_evaluation_rollout_baseline_dagger_or_single_stage_module():
     names = {p.stem for p in (ROOT / "continual").rglob("*.py")} | {p.name for p in (ROOT / "continual").iterdir()}
-    for banned in ("evaluate", "evaluation", "rollout", "baselines"):
+    for banned in ("evaluate", "evaluation", "rollout", "baselines", "dagger", "single_stage", "stage_data"):
         assert banned not in names, f"continual/{banned} belongs in agents/"

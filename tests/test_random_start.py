@@ -8,9 +8,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from agents.batches import TrajectoryBatches
+from agents.random_start import random_offset, restart_trajectory
 from cnav_sapien.constants import NO_PREV_ACTION
-from continual.random_start import random_offset, restart_trajectory
-from continual.strategies.base import TrajectoryBatches
 
 
 def env_pose(x, y, yaw, start):

@@ -200,7 +200,8 @@ def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
     """`first_stage_from`: stage 1 is taken (policy, result) from a finished run of another method and only the
     strategy's after_stage runs; a source of another configuration is refused in one line."""
     from agents.feature_cache import backbone_id
-    from continual.runner import adopt_first_stage, load_backbones_for, stage_features
+    from agents.training import load_backbones_for, stage_features
+    from continual.runner import adopt_first_stage
     from continual.strategies import make_strategy
 
     cfg, _, results = finished_run
@@ -275,8 +276,8 @@ def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finishe
     import time
 
     from agents.feature_cache import backbone_id
+    from agents.training import feature_cache_dir, load_backbones_for, stage_features
     from cnav_sapien.fileio import directory_lock
-    from continual.runner import feature_cache_dir, load_backbones_for, stage_features
 
     cfg, _, _ = finished_run
     backbones = load_backbones_for(cfg)

@@ -11,7 +11,8 @@ import json
 
 import pytest
 
-from continual.runner import RunError, SingleStageConfig, train_single_stage
+from agents.single_stage import SingleStageConfig, train_single_stage
+from agents.training import TrainingError
 
 
 def test_tiny_train_and_eval_beats_random(tmp_path):
@@ -45,5 +46,5 @@ def test_holdout_houses_pick_the_weights_by_held_out_loss(tmp_path):
     assert len(summary["holdout_houses"]) == 1
     assert 0 < summary["trajectories"] < 24  # the held-out house's trajectories left the training set
     bad = SingleStageConfig(arch="rnn", preset="tiny", out=str(tmp_path), holdout_houses=3, baselines=False)
-    with pytest.raises(RunError, match="holdout_houses must be between 1 and 2"):
+    with pytest.raises(TrainingError, match="holdout_houses must be between 1 and 2"):
         train_single_stage(bad, progress=False)

@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from agents.batches import collate_trajectories
 from agents.bc import bc_loss, load_policy, save_policy, train_bc
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
@@ -20,7 +21,6 @@ from continual.strategies import (
     InMemoryStageData,
     StrategyError,
     available_methods,
-    collate_trajectories,
     feature_distillation_loss,
     feature_replay_loss,
     kd_distance_for_split,
@@ -511,7 +511,7 @@ def test_strategy_options_are_recorded():
 
 
 def test_length_buckets_cover_every_trajectory_once_and_pad_less():
-    from continual.strategies.base import TrajectoryBatches
+    from agents.batches import TrajectoryBatches
 
     lengths = torch.randint(5, 300, (256,), generator=torch.Generator().manual_seed(1)).tolist()
     trajectories = [TensorDict({"id": torch.full((n,), i)}, batch_size=[n]) for i, n in enumerate(lengths)]

@@ -16,8 +16,8 @@ stage checkpoint is loadable by `agents.bc.load_policy`. Teachers (previous mode
 Checkpoint between `after_stage` and the next `before_stage` only.
 
 Also here: `StageData` (what a stage must offer), `InMemoryStageData` (a list of trajectories, for tests and
-the tiny preset), and the helpers the strategies share (`collate_trajectories`, `TrajectoryBatches`,
-`MixedBatches`, `sample_per_category`).
+the tiny preset), and the helpers the strategies share (`MixedBatches`, `sample_per_category`; the batching of
+one stage's trajectories, `TrajectoryBatches`, is `agents.batches`').
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from __future__ import annotations
 import copy
 import inspect
 import json
-import math
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -36,6 +35,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
+from agents.batches import SizedBatches, TrajectoryBatches
 from agents.policy import NavPolicy
 from cnav_sapien.fileio import replace_directory
 
@@ -48,14 +48,6 @@ _RENAMED_HOOKS = {"_before_stage": "prepare_stage", "_after_stage": "finish_stag
 
 class StrategyError(ValueError):
     """A bad method, ablation or option name, or hooks called out of order; the message names the value."""
-
-
-class SizedBatches(Protocol):
-    """One epoch of `[B, T]` training batches that knows its length (`train_bc(epochs=...)` needs `len`)."""
-
-    def __len__(self) -> int: ...
-
-    def __iter__(self) -> Iterator[TensorDictBase]: ...
 
 
 @runtime_checkable
@@ -100,82 +92,6 @@ def trajectory_category(trajectory: TensorDictBase) -> int:
 def detached_copy(trajectory: TensorDictBase) -> TensorDict:
     """A CPU, in-memory copy of a trajectory (memory-mapped or device tensors are copied out; nested keys kept)."""
     return trajectory.apply(lambda x: x.detach().to("cpu", copy=True).as_subclass(torch.Tensor), device="cpu")
-
-
-def collate_trajectories(trajectories: Sequence[TensorDictBase]) -> TensorDict:
-    """Right-pad trajectories (`[L_i]` TensorDicts with the same keys, nested ones included) into a `[B, T]`
-    batch plus `mask` (bool, valid steps); padding is zero."""
-    if not trajectories:
-        raise ValueError("collate_trajectories needs at least one trajectory")
-    lengths = torch.tensor([int(t.batch_size[0]) for t in trajectories])
-    width = int(lengths.max())
-    batch = TensorDict({}, batch_size=[len(trajectories), width])
-    for key in trajectories[0].keys(include_nested=True, leaves_only=True):
-        if key == "mask":
-            continue
-        first = trajectories[0].get(key)
-        out = first.new_zeros((len(trajectories), width, *first.shape[1:]))
-        for row, trajectory in enumerate(trajectories):
-            value = trajectory.get(key)
-            out[row, : value.shape[0]] = value
-        batch.set(key, out)
-    batch.set("mask", torch.arange(width).unsqueeze(0) < lengths.unsqueeze(1))
-    return batch
-
-
-class TrajectoryBatches:
-    """One epoch over a list of trajectories: shuffled by `generator`, collated `batch_size` at a time.
-
-    `random_start` > 0: each trajectory, with that probability, starts at a random frame instead of its first
-    (`continual.random_start.restart_trajectory`: pose re-expressed from there), drawn anew every epoch.
-
-    `length_buckets` = m > 0: the shuffled order is cut into groups of m batches, each group sorted by length
-    before it is split into batches, and the batches of the epoch shuffled again. Why: a batch is padded to
-    its longest trajectory, so with long-tailed lengths (the searching expert's: mean 82, up to 330 steps)
-    random batches are mostly padding; bucketing keeps the epoch a random pass over every trajectory while
-    padding little. 0 (the default) keeps plain shuffled batches.
-    """
-
-    def __init__(self, trajectories: Sequence[TensorDictBase], batch_size: int, *,
-                 generator: torch.Generator | None = None, random_start: float = 0.0,
-                 length_buckets: int = 0) -> None:
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if length_buckets < 0:
-            raise ValueError(f"length_buckets must be >= 0, got {length_buckets}")
-        if not 0.0 <= random_start <= 1.0:
-            raise ValueError(f"random_start must be in [0, 1], got {random_start}")
-        self.trajectories = trajectories
-        self.batch_size = batch_size
-        self.generator = generator
-        self.random_start = float(random_start)
-        self.length_buckets = int(length_buckets)
-
-    def __len__(self) -> int:
-        return math.ceil(len(self.trajectories) / self.batch_size)
-
-    def _pick(self, i: int) -> TensorDictBase:
-        trajectory = self.trajectories[i]
-        if self.random_start <= 0.0 or float(torch.rand((), generator=self.generator)) >= self.random_start:
-            return trajectory
-        from continual.random_start import random_offset, restart_trajectory
-
-        return restart_trajectory(trajectory, random_offset(int(trajectory.batch_size[0]), self.generator))
-
-    def _batch_indices(self) -> list[list[int]]:
-        order = torch.randperm(len(self.trajectories), generator=self.generator).tolist()
-        if self.length_buckets <= 0:
-            return [order[s: s + self.batch_size] for s in range(0, len(order), self.batch_size)]
-        group = self.batch_size * self.length_buckets
-        batches = []
-        for g in range(0, len(order), group):
-            chunk = sorted(order[g: g + group], key=lambda i: int(self.trajectories[i].batch_size[0]))
-            batches += [chunk[s: s + self.batch_size] for s in range(0, len(chunk), self.batch_size)]
-        return [batches[k] for k in torch.randperm(len(batches), generator=self.generator).tolist()]
-
-    def __iter__(self) -> Iterator[TensorDict]:
-        for indices in self._batch_indices():
-            yield collate_trajectories([self._pick(i) for i in indices])
 
 
 class MixedBatches:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from .base import MixedBatches, SizedBatches, StageData, Strategy, StrategyError
+from agents.batches import SizedBatches
+
+from .base import MixedBatches, StageData, Strategy, StrategyError
 
 
 class JointStrategy(Strategy):

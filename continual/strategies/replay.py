@@ -7,16 +7,15 @@ from typing import Any, ClassVar
 
 from tensordict import TensorDict
 
+from agents.batches import SizedBatches, TrajectoryBatches
 from agents.policy import NavPolicy
 from cnav_sapien.constants import PAPER
 
 from .base import (
     MixedBatches,
-    SizedBatches,
     StageData,
     Strategy,
     StrategyError,
-    TrajectoryBatches,
     sample_per_category,
     trajectory_category,
 )

@@ -1,0 +1,155 @@
+"""Single-stage training: behaviour-clone one architecture on one stage's demonstrations and evaluate it in
+unseen houses, beside the random and forward-until-blocked baselines (`scripts/train_policy.py`). No continual
+learning: the stage-1 numbers every continual method starts from.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from cnav_sapien.demos import load_stage
+from cnav_sapien.fileio import atomic_write_bytes
+from cnav_sapien.presets import get_preset
+from cnav_sapien.splits import check_split, stage_categories
+
+from .baselines import ForwardUntilBlockedPolicy, RandomPolicy
+from .bc import save_policy, teacher_forced_metrics, train_bc
+from .evaluation import evaluate_policy
+from .feature_cache import backbone_id
+from .registry import check_arch
+from .stage_data import FeatureStageData
+from .training import (
+    StageDataConfig,
+    TrainingError,
+    check_training_options,
+    goal_detector_for,
+    learning_rate,
+    load_backbones_for,
+    new_policy,
+    resolve_demo_noise,
+    stage_features,
+    train_steps,
+)
+
+FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
+
+
+@dataclass
+class SingleStageConfig:
+    """Train one architecture on one stage and evaluate it (no continual learning)."""
+
+    arch: str = "transformer"
+    split: str = "hm3d"
+    stage: int = 1
+    preset: str = "tiny"
+    seed: int = 0
+    out: str = "runs"
+    epochs: int | None = None
+    max_train_steps: int | None = None
+    batch_size: int | None = None  # None: the preset's
+    lr: float | None = None
+    collect_workers: int = 1
+    demo_noise: float | None = None  # None: the preset's
+    demo_expert: str = "shortest"
+    random_start: float = 0.0
+    length_buckets: int = 0
+    eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
+    eval_workers: int = 1
+    eval_episodes_per_category: int | None = None
+    library: str | None = None
+    backbones: str | None = None
+    baselines: bool = True
+    torch_threads: int = 1
+    policy_overrides: dict = field(default_factory=dict)
+    decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
+    temperature: float = 1.0
+    stop_threshold: float = 0.0
+    stop_gate: float = 0.0
+    holdout_houses: int = 0  # train houses held out of training: the lowest held-out BC loss picks the weights
+    validate_every: int | None = None  # steps between held-out checks (None: once per epoch)
+
+
+def holdout_split(cfg: StageDataConfig, stage: int, data: FeatureStageData, houses: int
+                  ) -> tuple[FeatureStageData, FeatureStageData, list[int]]:
+    """The stage's trajectories split by house: those of the last `houses` train houses (by seed) held out,
+    the rest for training. Why by house: a held-out trajectory from a trained-on house would reward memorising
+    the house. Returns (train, held_out, held-out house seeds)."""
+    demos = load_stage(cfg.split, cfg.preset, stage, noise=cfg.demo_noise, expert=cfg.demo_expert)
+    house_of = demos.trajectory_houses()
+    seeds = sorted(set(house_of.values()))
+    if not 0 < houses < len(seeds):
+        raise TrainingError(f"holdout_houses must be between 1 and {len(seeds) - 1} (the stage has {len(seeds)} "
+                       f"train houses), got {houses}")
+    held = set(seeds[-houses:])
+    held_ids = [t for t, h in house_of.items() if h in held]
+    train_ids = [t for t, h in house_of.items() if h not in held]
+    return data.subset(train_ids), data.subset(held_ids), sorted(held)
+
+
+def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict:
+    """Behaviour-clone `cfg.arch` on stage `cfg.stage`, evaluate in unseen houses (and the baselines)."""
+    check_arch(cfg.arch)
+    check_split(cfg.split)
+    preset = get_preset(cfg.preset)
+    if cfg.eval_house_range not in ("eval", "val"):
+        raise TrainingError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
+    check_training_options(cfg)
+    if not 0 <= cfg.holdout_houses < preset.train_houses:  # before any work; holdout_split checks the demos
+        raise TrainingError(f"holdout_houses must be between 1 and {preset.train_houses - 1} (0: off), "
+                       f"got {cfg.holdout_houses}")
+    categories = list(stage_categories(cfg.split, cfg.stage))
+    torch.set_num_threads(cfg.torch_threads)
+    run_cfg = StageDataConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
+                              collect_workers=cfg.collect_workers,
+                              demo_noise=resolve_demo_noise(cfg.demo_noise, preset), demo_expert=cfg.demo_expert,
+                              library=cfg.library, backbones=cfg.backbones,
+                              random_start=cfg.random_start, length_buckets=cfg.length_buckets)
+    torch.manual_seed(cfg.seed)
+    backbones = load_backbones_for(run_cfg)
+    detector = goal_detector_for(cfg)
+    data = stage_features(run_cfg, cfg.stage, backbones)
+    batch_size = cfg.batch_size or preset.batch_size
+    held_out_houses: list[int] = []
+    validate = None
+    if cfg.holdout_houses:
+        data, held_out, held_out_houses = holdout_split(run_cfg, cfg.stage, data, cfg.holdout_houses)
+        validate = lambda p: teacher_forced_metrics(p, held_out.batches(batch_size))["bc_loss"]  # noqa: E731
+    policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
+    epoch_batches = len(data.batches(batch_size))
+    steps = train_steps(cfg, preset, epoch_batches)
+    lr = learning_rate(cfg)
+    log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress,
+                   validate=validate, validate_every=cfg.validate_every or epoch_batches)
+    policy.eval()
+    out_dir = Path(cfg.out) / f"single__{cfg.arch}__{cfg.split}__stage{cfg.stage}__{cfg.preset}__{cfg.seed}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_policy(out_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
+    kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
+                  max_steps=preset.eval_max_steps,
+                  seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
+                  progress=progress, house_range=cfg.eval_house_range)
+    rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
+                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate, **kwargs)}
+    if cfg.baselines:
+        rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
+        rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
+                                          backbones, **kwargs)
+    summary = {"arch": cfg.arch, "split": cfg.split, "stage": cfg.stage, "preset": cfg.preset, "seed": cfg.seed,
+               "demo_noise": run_cfg.demo_noise, "demo_expert": cfg.demo_expert, "random_start": cfg.random_start,
+               "length_buckets": cfg.length_buckets,
+               "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
+               "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
+               "stop_gate": cfg.stop_gate,
+               "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
+               "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
+               "train_frames": data.frames(), "trajectories": len(data),
+               "results": {name: r.to_json() for name, r in rows.items()}}
+    if validate is not None:
+        summary.update(holdout_houses=held_out_houses, validation=log["validation"], best_step=log["best_step"],
+                       best_val_loss=log["best_val_loss"])
+    atomic_write_bytes(out_dir / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
+    return summary
