@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from .assets import AssetError, AssetLibrary, CombinedLibrary
 from .procedural_models import ProceduralLibrary
-from .sh3d import load_sh3d_library
+from .sh3d.library import load_sh3d_library
 
 _LIBRARIES: dict[str, AssetLibrary] = {}
 LIBRARY_NAMES = ("procedural", "sh3d")

@@ -171,7 +171,7 @@ def test_cache_is_reused_and_version_mismatch_rebuilds(synthetic, caplog, monkey
         raise AssertionError("a cached model was converted again")
 
     with monkeypatch.context() as m:
-        m.setattr(sh3d, "convert_entry", no_conversion)
+        m.setattr(sh3d.library, "convert_entry", no_conversion)  # where the cache calls it
         assert load(synthetic).model_ids() == lib.model_ids()
 
     index["cache_version"] = sh3d.CACHE_VERSION - 1
