@@ -23,6 +23,7 @@ import torch
 from agents.bc import load_policy, save_policy, train_bc
 from agents.evaluation import EvaluationError, evaluate_policy
 from agents.evaluation.rollout import check_compatible
+from agents.feature_cache import backbone_id
 from agents.policy import PolicyConfig
 from agents.registry import check_arch
 from agents.stage_data import FeatureStageData
@@ -42,7 +43,17 @@ from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
-from .strategies import load_strategy, make_strategy, parse_ablations, resolve_method
+from .report import write_report
+from .results import RunResults, StageResult, save_results
+from .strategies import (
+    StrategyError,
+    kd_distance_for_split,
+    load_strategy,
+    make_strategy,
+    option_names,
+    parse_ablations,
+    resolve_method,
+)
 
 
 class RunError(TrainingError):
@@ -198,13 +209,8 @@ def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_
 
 def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     """Runs (or resumes) the experiment; returns the results dict (also in `<run>/results.json`)."""
-    from continual.report import write_report
-    from continual.results import RunResults, StageResult, save_results
-
     cfg = validate(cfg)
     preset = get_preset(cfg.preset)
-    from agents.feature_cache import backbone_id
-
     torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(cfg)  # after the seed, as before: building the CNNs draws random numbers
@@ -318,8 +324,6 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     configuration (anything but method and ablations), used other backbones, has no finished first stage, or
     when either strategy's first stage is not plain BC. Later stages start from a fresh process RNG, as after
     any resume. `done.json` records the source."""
-    from .strategies import StrategyError
-
     config_path = source / "config.json"
     done_path = source / "stage_1" / "done.json"
     if not config_path.exists() or not done_path.exists():
@@ -378,8 +382,6 @@ def _per_category(cfg: RunConfig, preset) -> int:
 
 
 def _strategy_options(cfg: RunConfig, preset) -> dict:
-    from continual.strategies import kd_distance_for_split, option_names
-
     names = set(option_names(cfg.method))
     opts = {}
     if "per_category" in names:
