@@ -104,8 +104,8 @@ class FrontierConfig:
         if self.scoring not in FRONTIER_SCORINGS:
             raise MapError(f"FrontierConfig.scoring must be one of {', '.join(FRONTIER_SCORINGS)}, got "
                            f"{self.scoring!r}")
-        for name in ("inflate_m", "tight_inflate_m", "lookahead_m", "goal_radius_m", "stop_distance_m", "sighting_window_m",
-                     "frontier_reached_m"):
+        for name in ("inflate_m", "tight_inflate_m", "lookahead_m", "goal_radius_m", "stop_distance_m",
+                     "sighting_window_m", "frontier_reached_m"):
             if not float(getattr(self, name)) > 0:
                 raise MapError(f"FrontierConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.detect_threshold < 1.0:
