@@ -5,6 +5,8 @@ must pass before a rollout."""
 from __future__ import annotations
 
 import math
+import time
+from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -19,6 +21,10 @@ from .pictures import draw_episode_topdown, video_frame, write_video
 from .records import EpisodeRecord, EvaluationError
 
 DECODINGS = ("greedy", "sample")  # how an action is chosen from the policy's logits
+TIMING_PHASES = ("reset", "encode", "bev_map", "policy", "env_step", "pictures")
+"""where `EpisodeRunner.timing` puts a rollout's seconds: env resets (house rebuilds included), the frozen
+backbones, the bev map, the policy (act, goal detector, decoding), env steps (simulation, render, expert),
+videos / pictures; `other` (Python between them) is the rest of the wall time of `run_group`"""
 
 
 class RolloutPolicy(Protocol):
@@ -120,6 +126,7 @@ class EpisodeRunner:
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
         params = list(policy.parameters()) if hasattr(policy, "parameters") else []
         self.device = params[0].device if params else torch.device("cpu")
+        self.timing: dict[str, float] = defaultdict(float)  # seconds per TIMING_PHASES entry + "other", "total"
         self.envs = [gym.make(ENV_ID, split=split, preset=preset, house_range=house_range, episodes_path=episodes_path,
                               image_size=image_size, library=library, expert_observation=self.needs_expert,
                               expert=expert, max_episode_steps=max_steps) for _ in range(batch_envs)]
@@ -135,7 +142,9 @@ class EpisodeRunner:
             return torch.zeros(n, 0), torch.zeros(n, 0)
         rgb = torch.cat([obs[k]["rgb"] for k in rows])
         depth = torch.cat([obs[k]["depth"] for k in rows])
+        t0 = time.perf_counter()
         rgb_feat, depth_feat = self.backbones.encode_frames(rgb, depth)
+        self.timing["encode"] += time.perf_counter() - t0
         if last is None:
             return rgb_feat, depth_feat
         out_rgb, out_depth = last["rgb_feat"].clone(), last["depth_feat"].clone()
@@ -164,8 +173,10 @@ class EpisodeRunner:
             data["active"] = torch.zeros(n, dtype=torch.bool)
             data["active"][rows] = True
         if self.bev:
+            t0 = time.perf_counter()
             data["bev_map"] = mapper.step(torch.cat([o["depth"] for o in obs]), data["gps"], data["compass"],
                                           torch.cat([o["tilt"] for o in obs]).reshape(n))
+            self.timing["bev_map"] += time.perf_counter() - t0
         return TensorDict(data, batch_size=[n]).to(self.device)
 
     def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None,
@@ -217,10 +228,13 @@ class EpisodeRunner:
         with `labels`, one trajectory each in `self.trajectories`)."""
         from agents.bev_map import BevMapper
 
+        start = time.perf_counter()
+        timed = {k: self.timing[k] for k in TIMING_PHASES}
         self.trajectories = []
         n = len(indices)
         envs = self.envs[:n]
         obs = [env.reset(options={"episode_index": int(i)})[0] for env, i in zip(envs, indices, strict=True)]
+        self.timing["reset"] += time.perf_counter() - start
         seeds_t = torch.tensor([s & 0x7FFF_FFFF_FFFF_FFFF for s in seeds], dtype=torch.int64)
         mapper = BevMapper(n) if self.bev else None
         generators = [torch.Generator().manual_seed(int(s)) for s in seeds_t] if self.decoding == "sample" else None
@@ -237,6 +251,7 @@ class EpisodeRunner:
         while any(active):
             rows = [k for k in range(n) if active[k]]
             last = self._step_obs(obs, rows, last, mapper, seeds_t)
+            t0 = time.perf_counter()
             with torch.inference_mode():
                 logits, state = self.policy.act(last, state)
             if logits.shape != (n, NUM_ACTIONS):
@@ -244,11 +259,14 @@ class EpisodeRunner:
                                       f"expected {(n, NUM_ACTIONS)}")
             answer = self._goal_answer(last)
             actions, p_stop = self._choose(logits, generators, None if answer is None else answer[0])
+            self.timing["policy"] += time.perf_counter() - t0
             if recorded is not None:
                 for k in rows:
                     actions[k] = self._record_step(recorded[k], last, k, obs[k], steps[k], actions[k], seeds[k])
             for k in rows:
+                t0 = time.perf_counter()
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
+                self.timing["env_step"] += time.perf_counter() - t0
                 steps[k] += 1
                 stop_probs[k] = p_stop[k]
                 if answer is not None:
@@ -260,6 +278,7 @@ class EpisodeRunner:
                     active[k] = False
                     infos[k] = info
         records = []
+        t_pictures = time.perf_counter()
         for k, episode in enumerate(episodes):
             info = infos[k]
             d = float(info["distance_to_goal"][0])
@@ -282,6 +301,11 @@ class EpisodeRunner:
         finish = getattr(self.policy, "finish_episodes", None)  # e.g. the frontier agent's map pictures
         if finish is not None:
             finish(state, [e.episode_id for e in episodes], [r.success for r in records])
+        end = time.perf_counter()
+        self.timing["pictures"] += end - t_pictures  # with the records' few microseconds
+        self.timing["total"] += end - start
+        self.timing["other"] += (end - start) - sum(self.timing[k] - timed[k] for k in TIMING_PHASES)
+        self.timing["steps"] += sum(steps)
         return records
 
 
