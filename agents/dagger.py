@@ -48,6 +48,7 @@ from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage, stage_categories
 
 from .bc import load_policy, save_policy, train_bc
+from .config import DataOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
 from .evaluation.api import rollout_episodes
 from .evaluation.records import EvalResult, format_outcomes, outcome_counts
@@ -147,38 +148,42 @@ def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: 
 
 # ---------------------------------------------------------------------------------------------- rounds
 @dataclass
-class DaggerConfig:
-    """One DAgger run on one stage, starting from a behaviour-cloned checkpoint (`scripts/dagger.py`)."""
-
-    checkpoint: str = ""
-    split: str = "hm3d"
+class _DaggerCore:
+    checkpoint: str = "policy.pt"
+    """behaviour-cloned policy to start from (scripts/train_policy.py writes one)"""
     stage: int = 1
-    preset: str = "tiny"
-    demo_expert: str = "shortest"
-    demo_noise: float | None = None
+    """stage whose train houses are rolled out in and whose demonstrations are trained on"""
     rounds: int = 1
-    beta: float = 0.0
-    continue_on_false_stop: bool = True
-    episodes_per_category: int | None = None
-    max_steps: int | None = None  # None: the preset's evaluation limit
-    epochs: int = 5
-    batch_size: int | None = None
-    lr: float | None = None
-    length_buckets: int = 0
-    collect_workers: int = 1
-    eval_workers: int = 1
-    eval_house_range: str = "val"
-    eval_episodes_per_category: int | None = None
+    """DAgger rounds (each: collect with the current policy, train, evaluate)"""
     seed: int = 0
-    backbones: str | None = None
-    library: str | None = None
+    """seed of training and of the beta mixture"""
     out: str = "runs/dagger"
+    """run folder (config.json, round_<r>/...); rerunning it resumes"""
+
+
+@dataclass
+class DaggerConfig(EvalOptions, TrainOptions, DataOptions, _DaggerCore):
+    """One DAgger run on one stage, starting from a behaviour-cloned checkpoint (`scripts/dagger.py`).
+    `backbones` must be the folder the checkpoint was trained on."""
+
+    epochs: int = 5
+    """epochs over demonstrations + all labelled states, per round, from the previous round's weights"""
+    beta: float = 0.0
+    """probability of executing the expert's action at a step while collecting (0: pure on-policy)"""
+    continue_on_false_stop: bool = True
+    """while collecting, execute the expert's action where the policy stops and the expert would not"""
+    episodes_per_category: int | None = None
+    """train episodes rolled out per category and round, spread over the houses (None: all)"""
+    max_steps: int | None = None
+    """actions per collected episode at most (None: the preset's evaluation limit)"""
+    eval_house_range: str = "val"
+    """val (validation houses: for choosing settings) or eval (unseen eval houses: the benchmark)"""
 
     def identity(self) -> dict:
         """What a resumed folder must share (worker counts, the output folder and the number of rounds may
         differ: a finished run is extended by asking for more rounds)."""
         return {k: v for k, v in asdict(self).items()
-                if k not in ("collect_workers", "eval_workers", "out", "rounds")}
+                if k not in ("collect_workers", "eval_workers", "torch_threads", "out", "rounds")}
 
 
 def _check(cfg: DaggerConfig) -> None:
@@ -223,7 +228,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     preset = get_preset(cfg.preset)
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
     out = _prepare_dir(cfg)
-    torch.set_num_threads(1)
+    torch.set_num_threads(cfg.torch_threads)
     run_cfg = StageDataConfig(arch=policy.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
                               collect_workers=cfg.collect_workers,
                               demo_noise=resolve_demo_noise(cfg.demo_noise, preset), demo_expert=cfg.demo_expert,
@@ -231,7 +236,8 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                               length_buckets=cfg.length_buckets, lr=cfg.lr)
     backbones = load_backbones_for(run_cfg)
     max_steps = cfg.max_steps or preset.eval_max_steps
-    check_compatible(policy, backbones, max(max_steps, preset.eval_max_steps))  # before any data work
+    eval_max_steps = cfg.eval_max_steps or preset.eval_max_steps
+    check_compatible(policy, backbones, max(max_steps, eval_max_steps))  # before any data work
     demos = stage_features(run_cfg, cfg.stage, backbones)
     with_bev = policy.arch == "bev"
     labels = OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
@@ -239,7 +245,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                                cfg.episodes_per_category)
     batch_size = cfg.batch_size or preset.batch_size
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
-                       workers=cfg.eval_workers, max_steps=preset.eval_max_steps, seed=cfg.seed, library=cfg.library,
+                       workers=cfg.eval_workers, max_steps=eval_max_steps, seed=cfg.seed, library=cfg.library,
                        episodes_limit=cfg.eval_episodes_per_category, progress=progress,
                        house_range=cfg.eval_house_range)
     rounds, caches = [], []

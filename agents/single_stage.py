@@ -6,7 +6,7 @@ learning: the stage-1 numbers every continual method starts from.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -18,6 +18,7 @@ from cnav_sapien.splits import check_split, stage_categories
 
 from .baselines import ForwardUntilBlockedPolicy, RandomPolicy
 from .bc import save_policy, teacher_forced_metrics, train_bc
+from .config import BcOptions, DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
 from .feature_cache import backbone_id
 from .registry import check_arch
@@ -39,38 +40,31 @@ FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after t
 
 
 @dataclass
-class SingleStageConfig:
-    """Train one architecture on one stage and evaluate it (no continual learning)."""
-
+class _SingleStageCore:
     arch: str = "transformer"
-    split: str = "hm3d"
+    """decoder: rnn, transformer, bev, llm"""
     stage: int = 1
-    preset: str = "tiny"
+    """stage whose categories are trained and evaluated (1-4)"""
     seed: int = 0
+    """seed of training and evaluation"""
     out: str = "runs"
-    epochs: int | None = None
-    max_train_steps: int | None = None
-    batch_size: int | None = None  # None: the preset's
-    lr: float | None = None
-    collect_workers: int = 1
-    demo_noise: float | None = None  # None: the preset's
-    demo_expert: str = "shortest"
-    random_start: float = 0.0
-    length_buckets: int = 0
-    eval_house_range: str = "eval"  # "val": choose settings on validation houses, never on eval ones
-    eval_workers: int = 1
-    eval_episodes_per_category: int | None = None
-    library: str | None = None
-    backbones: str | None = None
+    """where the policy and summary.json go (<out>/single__<arch>__<split>__stage<k>__<preset>__<seed>)"""
+
+
+@dataclass
+class SingleStageConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptions, _SingleStageCore):
+    """Train one architecture on one stage and evaluate it (no continual learning). Decoding applies to the
+    trained policy; the baselines act their own way."""
+
+    eval_house_range: str = "eval"
+    """eval (unseen houses: the benchmark) or val (unseen houses, train furniture: for choosing settings)"""
     baselines: bool = True
-    torch_threads: int = 1
-    policy_overrides: dict = field(default_factory=dict)
-    decoding: str = "greedy"  # how the trained policy's actions are picked in evaluation (baselines: their own)
-    temperature: float = 1.0
-    stop_threshold: float = 0.0
-    stop_gate: float = 0.0
-    holdout_houses: int = 0  # train houses held out of training: the lowest held-out BC loss picks the weights
-    validate_every: int | None = None  # steps between held-out checks (None: once per epoch)
+    """also evaluate the random and forward-until-blocked baselines"""
+    holdout_houses: int = 0
+    """hold the demonstrations of this many train houses out of training; their teacher-forced BC loss is
+    measured every --validate-every steps and the weights with the lowest one are kept (0: off, the paper's)"""
+    validate_every: int | None = None
+    """steps between the held-out checks (None: once per epoch)"""
 
 
 def holdout_split(cfg: StageDataConfig, stage: int, data: FeatureStageData, houses: int
@@ -129,7 +123,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     out_dir.mkdir(parents=True, exist_ok=True)
     save_policy(out_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
     kwargs = dict(split=cfg.split, preset=cfg.preset, categories=categories, workers=cfg.eval_workers,
-                  max_steps=preset.eval_max_steps,
+                  max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
     rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,

@@ -18,6 +18,7 @@ from cnav_sapien.constants import PAPER
 from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import directory_lock
 
+from .config import PolicyOptions
 from .evaluation.rollout import check_decoding
 from .policy import PolicyConfig
 from .registry import make_policy
@@ -48,10 +49,10 @@ class StageDataConfig:
 
 
 def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False) -> dict:
-    """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults (so a
-    run without them keeps the identity of run folders written before the options existed)."""
-    given = {"feature_dropout": feature_dropout, "progress_loss": progress_loss, "goal_cues": goal_cues}
-    return {k: v for k, v in given.items() if v}
+    """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults
+    (`agents.config.PolicyOptions`)."""
+    return PolicyOptions(feature_dropout=feature_dropout, progress_loss=progress_loss,
+                         goal_cues=goal_cues).policy_overrides()
 
 
 def resolve_demo_noise(noise: float | None, preset) -> float:

@@ -182,11 +182,31 @@ def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus
     return failures
 
 
+RUN_MINUTES = {"tiny": 10.0, "small": 120.0}
+"""rough wall minutes of one four-stage run on a 2-core CPU machine (README, "Run the benchmark": small's
+collection + 1 h 40 min of training and evaluation; tiny takes minutes); paper: no estimate (GPU scale)"""
+
+
+def estimate_minutes(configs: list[RunConfig], workers: int = 1) -> float | None:
+    """Rough wall minutes of the unfinished runs in `configs` with `workers` in parallel (`RUN_MINUTES`);
+    None when a run's preset has no estimate."""
+    todo = [c for c in configs if not run_finished(c)]
+    if any(c.preset not in RUN_MINUTES for c in todo):
+        return None
+    return sum(RUN_MINUTES[c.preset] for c in todo) / max(1, min(workers, len(todo) or 1))
+
+
+def format_minutes(minutes: float | None) -> str:
+    if minutes is None:
+        return "unknown (no estimate for this preset)"
+    return f"about {minutes:.0f} min" if minutes < 120 else f"about {minutes / 60:.0f} h"
+
+
 def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
                   seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
                   base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
                   ray_address: str | None = None, ray_cpus: int | None = None,
-                  cpus_per_run: float | None = None) -> Path:
+                  cpus_per_run: float | None = None, max_minutes: float | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
     comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
     or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
@@ -195,7 +215,9 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
     first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
     `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
-    `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written."""
+    `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written.
+    `max_minutes`: refuse (`GridError`, before anything runs) a grid whose `estimate_minutes` is longer or
+    unknown (None: no limit)."""
     from .report import write_comparison_report
     from .strategies import StrategyError, worker_import_paths
 
@@ -224,6 +246,13 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                 configs.append(cfg)
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
+    if max_minutes is not None:
+        minutes = estimate_minutes(configs, 1 if use_ray else workers)
+        todo = sum(not run_finished(c) for c in configs)
+        print(f"grid: {len(configs)} runs ({todo} to do), estimated {format_minutes(minutes)} on a 2-core machine")
+        if minutes is None or minutes > max_minutes:
+            raise GridError(f"the grid's {todo} runs to do take {format_minutes(minutes)} (over {max_minutes:.0f} "
+                            "min); pass --yes to run it, or name fewer --archs / --methods / --seeds")
     waves = _share_first_stages(configs) if share_first_stage else [configs[:1], configs[1:]]
     failures: dict[str, str] = {}
     if use_ray:

@@ -14,13 +14,16 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
+from typing import Annotated
 
 import torch
+import tyro
 
 from agents.bc import load_policy, save_policy, train_bc
+from agents.config import BcOptions, DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from agents.evaluation import EvaluationError, evaluate_policy
 from agents.evaluation.rollout import check_compatible
 from agents.feature_cache import backbone_id
@@ -61,40 +64,38 @@ class RunError(TrainingError):
 
 
 @dataclass
-class RunConfig:
-    """One continual experiment. Everything that changes results is here and in `config.json`."""
-
+class _RunCore:
     arch: str = "llm"
-    method: str = "cnav"  # a registered method (continual.strategies.available_methods) or "package.module:Class"
-    ablations: tuple[str, ...] = ()
-    split: str = "hm3d"
-    preset: str = "tiny"
-    stage_order: tuple[int, ...] = (1, 2, 3, 4)
+    """decoder: rnn, transformer, bev, llm"""
+    method: str = "cnav"
+    """finetune, lora, lwf, merge, replay, cnav, joint, a strategy installed in the entry point group
+    cnav_sapien.strategies, or package.module:Class (docs/continual.md, "Write your own strategy")"""
+    ablations: Annotated[tuple[str, ...], tyro.conf.arg(name="ablation")] = ()
+    """C-Nav ablations: no_kd, no_fr, full, uniform, lof, cluster, frozen_encoder"""
     seed: int = 0
+    """seed of training, sampling and evaluation"""
     out: str = "runs"
+    """runs folder; the run goes to <out>/<arch>__<method>__<split>__<preset>__<seed>"""
+
+
+@dataclass
+class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptions, _RunCore):
+    """One continual experiment. Everything that changes results is here and in `config.json`.
+
+    The shared groups (`agents.config`) are flat fields: `cfg.lr`, `cfg.split`, `cfg.decoding`.
+    """
+
+    stage_order: tuple[int, ...] = (1, 2, 3, 4)
+    """order in which the four stages are learned (a permutation of 1 2 3 4)"""
     run_name: str | None = None
-    epochs: int | None = None  # None: the preset's
-    max_train_steps: int | None = None  # None: the preset's cap (if any)
-    batch_size: int | None = None  # None: the preset's
-    lr: float | None = None
-    collect_workers: int = 1
-    demo_noise: float | None = None  # DART noise of the demonstrations (None: the preset's; must match collected ones)
-    demo_expert: str = "shortest"  # who acted in the demonstrations: cnav_sapien.expert.EXPERTS
-    random_start: float = 0.0  # P(a training trajectory starts at a random frame): agents.random_start
-    length_buckets: int = 0  # batches sorted by length in groups of this many (0: off): agents.batches
-    eval_workers: int = 1
-    eval_episodes_per_category: int | None = None  # None: all of the preset's
-    eval_max_steps: int | None = None  # None: the preset's
-    library: str | None = None
-    backbones: str | None = None  # a backbone weights folder; None: the shipped default
-    torch_threads: int = 1  # 2 threads are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared
-    policy_overrides: dict = field(default_factory=dict)
-    first_stage_from: str | None = None  # a run folder whose finished first stage this run adopts (see below)
-    first_stage_policy: str | None = None  # a policy checkpoint used as stage 1 instead of training it (see below)
-    decoding: str = "greedy"  # how evaluation picks actions: greedy (the paper's) or sample (agents.evaluation)
-    temperature: float = 1.0  # softmax temperature of decoding="sample"
-    stop_threshold: float = 0.0  # evaluation takes `stop` only at p(stop) >= this (0: never overrides)
-    stop_gate: float = 0.0  # evaluation takes `stop` only where the goal detector's p(visible) >= this (0: off)
+    """the run folder's name (None: <arch>__<method>__<split>__<preset>__<seed>, see --out)"""
+    first_stage_from: str | None = None
+    """a run folder of the same configuration but another method whose finished stage 1 this run adopts
+    instead of training it again (stage 1 is plain BC for every method); done.json records it"""
+    first_stage_policy: str | None = None
+    """a policy checkpoint (e.g. a DAgger round's policy.pt) that stands in for stage 1: evaluated, the
+    method's stage-1 hooks run on it, no training; it must match the run's arch, policy options (e.g.
+    --goal-cues) and backbones; its sha256 is part of the run's identity, its name gets the suffix __s1policy"""
 
     def name(self) -> str:
         if self.run_name:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import tyro
 
+from agents.config import DecodingOptions
 from cnav_sapien.cli import run_cli
-from continual.cli_options import DecodingOptions
 
 
 @dataclass
@@ -28,7 +28,7 @@ class Args(DecodingOptions):
     arch: str | None = None
     """refuse a checkpoint of another arch (rnn, transformer, bev, llm)"""
     backbones: Path | None = None
-    """frozen backbone folder (manifest.json + weights); default: assets/backbones_efficientnet (the small CNNs:
+    """frozen backbone folder (manifest.json + weights); None: assets/backbones_efficientnet (the small CNNs:
     assets/backbones)"""
     split: str = "hm3d"
     """category split: hm3d or mp3d"""
@@ -37,7 +37,7 @@ class Args(DecodingOptions):
     stages: tuple[int, ...] = (1,)
     """stages whose eval episodes are played"""
     categories: tuple[str, ...] | None = None
-    """only these goal categories (default: all of --stages)"""
+    """only these goal categories (None: all of --stages)"""
     workers: int = 1
     """worker processes (results equal those of one worker)"""
     batch_envs: int = 4
@@ -50,15 +50,15 @@ class Args(DecodingOptions):
     """eval (unseen houses: the benchmark), val (unseen houses with the train furniture models: for choosing
     settings) or train (the demonstration episodes: a check of fitting)"""
     image_size: int | None = None
-    """camera resolution (default: the preset's)"""
+    """camera resolution (None: the preset's)"""
     library: str | None = None
-    """furniture library (default: the preset's)"""
+    """furniture library (None: the preset's)"""
     seed: int = 0
     """seed of stochastic policies (baselines) and of --decoding sample (one generator per episode)"""
     stop_prob: float = 0.02
     """random baseline: probability of stop at each step"""
     stop_after: int | None = None
-    """forward baseline: call stop after this many actions (default: never)"""
+    """forward baseline: call stop after this many actions (None: never)"""
     frontier_scoring: str = "detector"
     """frontier baseline: choose frontiers by path length less the detector's value there (detector) or by
     path length alone (nearest)"""

@@ -1,74 +1,79 @@
 """Several continual runs and the paper-style table (Avg / Last SR and SPL per arch x method).
 
-    python scripts/run_benchmark.py --archs rnn transformer --methods finetune replay cnav --preset small
+    python scripts/run_benchmark.py                     # transformer x (finetune, cnav) on tiny: minutes
+    python scripts/run_benchmark.py --archs rnn transformer --methods finetune replay cnav --preset small --yes
     python scripts/run_benchmark.py --archs rnn --methods cnav cnav:no_kd cnav:no_fr cnav:uniform --epochs 25
     python scripts/run_benchmark.py --archs bev --methods finetune replay cnav --seeds 0 1 2 --ray   # Ray tasks
 
-With --ray (the optional extra: pip install 'cnav-sapien[ray]') every run is a Ray task on a local Ray, or on
-the cluster of --ray-address; finished runs are skipped and a failed run is reported while the others go on
-(exit status 1 after the table of the finished ones).
+A grid estimated to take longer than --max-minutes (or with no estimate: the paper preset) prints its
+estimate and stops unless --yes. With --ray (the optional extra: pip install 'cnav-sapien[ray]') every run is
+a Ray task on a local Ray, or on the cluster of --ray-address; finished runs are skipped and a failed run is
+reported while the others go on (exit status 1 after the table of the finished ones).
+
+The options after the grid's are `continual.runner.RunConfig`'s, shared by every run (`agents.config`).
 """
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
-import tyro
-
+from agents.config import BcOptions, DataOptions, DecodingOptions, EvalOptions, TrainOptions, cli_config
 from cnav_sapien.cli import run_cli
-from continual.cli_options import DecodingOptions, DemoOptions, TrainingOptions
 
 
 @dataclass
-class Args(TrainingOptions, DemoOptions, DecodingOptions):
-    archs: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")
-    """decoders to run"""
-    methods: tuple[str, ...] = ("finetune", "lora", "lwf", "merge", "replay", "cnav")
+class GridCore:
+    archs: tuple[str, ...] = ("transformer",)
+    """decoders to run: rnn, transformer, bev, llm"""
+    methods: tuple[str, ...] = ("finetune", "cnav")
     """continual methods to run (rnn + lora is skipped: the paper reports none); cnav ablations after a colon,
     e.g. cnav:no_kd cnav:uniform; strategies of other packages by entry point name or package.module:Class"""
-    split: str = "hm3d"
-    """category split"""
-    preset: str = "small"
-    """tiny, small, paper"""
     seeds: tuple[int, ...] = (0,)
     """training seeds (the evaluation episodes are the same for every seed); cells give the mean over them with
     a 95 % interval over episodes and seeds, reports keep one row per seed"""
+
+
+@dataclass
+class Grid:
+    out: str = "runs"
+    """runs folder"""
+    yes: bool = False
+    """run a grid estimated to take longer than --max-minutes"""
+    max_minutes: float = 60.0
+    """the longest estimated grid that runs without --yes"""
     workers: int = 1
     """runs in parallel processes (without --ray)"""
+    share_first_stage: bool = False
+    """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
     ray: bool = False
     """run the grid as Ray tasks on a local Ray started on this machine (needs pip install 'cnav-sapien[ray]')"""
     ray_address: str | None = None
     """join this running Ray cluster instead (e.g. auto or <head-ip>:6379; implies --ray); every node needs
     cnav-sapien installed and the data and runs folders at the same paths"""
     ray_cpus: int | None = None
-    """CPUs of the local Ray (default: all of this machine's)"""
+    """CPUs of the local Ray (None: all of this machine's)"""
     cpus_per_run: float | None = None
-    """CPUs each Ray task asks for (default: the run's torch threads / eval or collect workers, 1)"""
-    out: str = "runs"
-    """runs folder"""
-    epochs: int | None = None
-    """BC epochs per stage (default: the preset's)"""
-    eval_episodes_per_category: int | None = None
-    """evaluate at most this many episodes per seen category after each stage (default: all of the preset's)"""
-    share_first_stage: bool = False
-    """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
+    """CPUs each Ray task asks for (None: the run's torch threads / eval or collect workers, 1)"""
 
 
-def main(args: Args) -> None:
+@dataclass
+class Options(Grid, DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptions, GridCore):
+    """The grid, then what every run of it shares (the `RunConfig` fields the grid does not set)."""
+
+
+def main(opts: Options) -> None:
     from continual.benchmark import GridFailures, run_benchmark
     from continual.runner import RunConfig
 
-    base = RunConfig(epochs=args.epochs, eval_episodes_per_category=args.eval_episodes_per_category,
-                     demo_noise=args.demo_noise, demo_expert=args.demo_expert, backbones=args.backbones,
-                     length_buckets=args.length_buckets, policy_overrides=args.policy_overrides(),
-                     **args.decoding_kwargs())
+    grid = {f.name for f in (*fields(GridCore), *fields(Grid))}
+    base = RunConfig(**{f.name: getattr(opts, f.name) for f in fields(opts) if f.name not in grid})
     try:
-        out_dir = run_benchmark(list(args.archs), list(args.methods), split=args.split, preset=args.preset,
-                                seeds=list(args.seeds), workers=args.workers, out=args.out, base=base,
-                                share_first_stage=args.share_first_stage, ray=args.ray,
-                                ray_address=args.ray_address, ray_cpus=args.ray_cpus,
-                                cpus_per_run=args.cpus_per_run)
+        out_dir = run_benchmark(list(opts.archs), list(opts.methods), split=opts.split, preset=opts.preset,
+                                seeds=list(opts.seeds), workers=opts.workers, out=opts.out, base=base,
+                                share_first_stage=opts.share_first_stage, ray=opts.ray,
+                                ray_address=opts.ray_address, ray_cpus=opts.ray_cpus,
+                                cpus_per_run=opts.cpus_per_run, max_minutes=None if opts.yes else opts.max_minutes)
     except GridFailures as e:
         if e.out_dir is not None:
             print((e.out_dir / "benchmark.md").read_text())
@@ -81,4 +86,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    run_cli(main, tyro.cli(Args))
+    run_cli(main, cli_config(Options, description=__doc__))

@@ -16,22 +16,20 @@ from pathlib import Path
 
 import tyro
 
+from agents.config import DataOptions
 from cnav_sapien.cli import run_cli
-from continual.cli_options import DemoOptions
 
 
 @dataclass
-class Args(DemoOptions):
+class Args(DataOptions):
+    preset: str = "small"
+    """tiny (minutes), small (CPU benchmark), paper (GPU scale): cnav_sapien.presets"""
     checkpoint: Path = Path("policy.pt")
     """policy checkpoint written by agents.bc.save_policy"""
-    split: str = "hm3d"
-    """category split"""
     stage: int = 1
     """stage whose demonstrations are scored"""
-    preset: str = "small"
-    """tiny, small, paper"""
     backbones: str | None = None
-    """folder of the backbone weights the checkpoint was trained on (default: assets/backbones_efficientnet)"""
+    """folder of the backbone weights the checkpoint was trained on (None: assets/backbones_efficientnet)"""
     limit: int | None = None
     """score only the first this many trajectories"""
     batch_size: int = 32
@@ -52,7 +50,8 @@ def main(args: Args) -> None:
     policy = load_policy(args.checkpoint)
     cfg = StageDataConfig(arch=policy.arch, split=args.split, preset=args.preset, backbones=args.backbones,
                           demo_noise=resolve_demo_noise(args.demo_noise, get_preset(args.preset)),
-                          demo_expert=args.demo_expert)
+                          demo_expert=args.demo_expert, collect_workers=args.collect_workers,
+                          library=args.library)
     backbones = load_backbones_for(cfg)
     if (policy.config.rgb_dim, policy.config.depth_dim) != (backbones.rgb_dim, backbones.depth_dim):
         raise ValueError(f"{args.checkpoint} takes features of size {policy.config.rgb_dim}/{policy.config.depth_dim}, "
