@@ -33,8 +33,8 @@ class DataOptions:
     """DART noise of the demonstrations collected when missing (None: the preset's, small 0.2; collected ones
     must have the same)"""
     demo_expert: str = "shortest"
-    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal room by
-    room first; stored in data/demos_search)"""
+    """who acted in the demonstrations: shortest (shortest-path expert) or search (looks for the goal
+    room by room first; stored in data/demos_search)"""
     collect_workers: int = 1
     """worker processes collecting demonstrations (DAgger: rolling out the policy)"""
     library: str | None = None
@@ -55,8 +55,7 @@ class TrainOptions:
     """sort training batches by trajectory length in groups of this many batches (0: off): far less padding
     with long-tailed lengths such as the searching expert's"""
     backbones: str | None = None
-    """folder of backbone weights (None: assets/backbones_efficientnet, EfficientNet-Lite0 + the small depth
-    CNN; the small CNNs: assets/backbones)"""
+    """backbone weights folder (None: assets/backbones_efficientnet; the small CNNs: assets/backbones)"""
     torch_threads: int = 1
     """torch threads (2 are 1.6x faster on an idle 2-core machine, ~100x slower when it is shared)"""
 

@@ -27,7 +27,7 @@ class Args:
     workers: tuple[int, ...] = (1, 2)
     """worker counts to time"""
     library: str | None = None
-    """furniture library (default: the preset's)"""
+    """furniture library (None: the preset's)"""
     repeats: int = 2
     """rounds of collections (each followed by a raw render pass)"""
     json: bool = False

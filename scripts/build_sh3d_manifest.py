@@ -17,11 +17,11 @@ from cnav_sapien.sh3d import build_and_report
 @dataclass
 class Args:
     furniture: Path | None = None
-    """folder of the `.sh3f` libraries (default: /usr/share/sweethome3d/furniture or $CNAV_SH3D_DIR)"""
+    """folder of the `.sh3f` libraries (None: /usr/share/sweethome3d/furniture or $CNAV_SH3D_DIR)"""
     manifest: Path | None = None
-    """manifest to write (default: assets/sh3d_manifest.json)"""
+    """manifest to write (None: assets/sh3d_manifest.json)"""
     credits: Path | None = None
-    """credits file to write (default: assets/CREDITS.md)"""
+    """credits file to write (None: assets/CREDITS.md)"""
     convert: bool = False
     """also convert every model into the asset cache and print faces before / after and seconds"""
     workers: int = 1

@@ -28,17 +28,17 @@ class Args:
     workers: int = 1
     """collector worker processes (one env each); 1 runs the env in this process"""
     out: Path | None = None
-    """demos root (default: data/demos, i.e. $CNAV_DATA/demos; data/demos_search for --expert search)"""
+    """demos root (None: data/demos, i.e. $CNAV_DATA/demos; data/demos_search for --expert search)"""
     expert: str = "shortest"
     """who acts: shortest (the shortest-path expert) or search (looks for the goal room by room, then walks
     the shortest path to it once it is in view)"""
     noise: float | None = None
-    """DART noise: probability of a random movement action instead of the expert's (default: the preset's,
+    """DART noise: probability of a random movement action instead of the expert's (None: the preset's,
     small 0.2)"""
     seed: int = 0
     """seed of the noise"""
     library: str | None = None
-    """furniture library (default: the preset's)"""
+    """furniture library (None: the preset's)"""
     progress: bool = True
     """show the tqdm progress bar"""
 

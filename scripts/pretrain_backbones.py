@@ -31,7 +31,7 @@ class Args:
     augment: bool = False
     """random mirror (labels mirrored too) and colour jitter of every training batch (the shipped weights: off)"""
     houses: int | None = None
-    """pretraining houses to render from (default: the preset's, small 24)"""
+    """pretraining houses to render from (None: the preset's, small 24)"""
     val_houses: int = 0
     """pretraining houses held out (the last seeds) to report validation losses (the shipped weights: 0)"""
     recolor: float = 0.0

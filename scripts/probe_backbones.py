@@ -25,7 +25,7 @@ class Args:
     frames: int = 2800
     """labelled frames per house set"""
     cache_dir: Path | None = None
-    """rendered frames are kept here (default: data/probe)"""
+    """rendered frames are kept here (None: data/probe)"""
     clip_checkpoint: Path | None = None
     """also probe CLIP RN50 from this local checkpoint"""
     image_sizes: tuple[int, ...] = (128,)
