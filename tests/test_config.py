@@ -150,3 +150,13 @@ def test_teacher_forcing_script_refuses_a_missing_checkpoint_in_one_line(tmp_pat
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and "none.pt" in lines[0]
+
+
+def test_run_benchmark_script_stops_before_a_long_grid_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, str(SCRIPTS / "run_benchmark.py"), "--archs", "bev", "--methods", "finetune",
+                           "cnav", "--preset", "small", "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and "estimated about 4 h" in proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "--yes" in lines[0]
+    assert not any(tmp_path.iterdir())
