@@ -26,11 +26,11 @@ DEFAULT_CHECKPOINT = ROOT / "benchmarks" / "stage1" / "bev_effnet_search_cues_s0
 @dataclass
 class Args:
     checkpoint: Path | None = None
-    """policy checkpoint (default: the committed stage-1 bev checkpoint, unless --baseline)"""
+    """policy checkpoint (None: the committed stage-1 bev checkpoint, unless --baseline)"""
     baseline: str | None = None
     """a policy without learning instead (random, forward, frontier)"""
     backbones: Path | None = None
-    """backbone folder the checkpoint was trained on (default: the default backbones)"""
+    """backbone folder the checkpoint was trained on (None: the default backbones)"""
     split: str = "hm3d"
     preset: str = "tiny"
     episodes: int = 8

@@ -36,7 +36,7 @@ class Args:
     command: str = ""
     """the command that made the evaluation"""
     out: Path | None = None
-    """record folder (default: benchmarks/baselines/<name>_<preset>)"""
+    """record folder (None: benchmarks/baselines/<name>_<preset>)"""
     write_readme: bool = False
     """regenerate README's <!-- baselines-table --> block from benchmarks/baselines/*"""
 
