@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from agents.registry import ARCHS
 from cnav_sapien.fileio import atomic_write_text
+from continual.baseline_records import zero_shot_markdown
 from continual.claims import Claim, entry_name, evaluate_claims
 from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic, stage_statistic
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
@@ -300,7 +301,7 @@ def results_markdown(methods: Sequence[dict]) -> str:
 
 
 def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str = "hm3d",
-                           preset: str = "small") -> str:
+                           preset: str = "small", baselines: Sequence[Mapping] = ()) -> str:
     """README's generated block for the committed runs of (split, preset) in `source`: the results tables and
     the claims table; with no runs it says the grid is unmeasured. A run of another split or preset there is a
     `ResultsError` (a `tiny` run is never shown as a `small` result)."""
@@ -317,6 +318,10 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
     else:
         lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
                   "is every claim below.**", ""]
+    zero_shot = zero_shot_markdown(baselines, split=split, preset=preset)
+    if zero_shot:
+        lines += ["The agents that learn nothing per stage, on the same episodes (`benchmarks/baselines/`, "
+                  "`scripts/record_baseline.py`; one seed, 95 % Wilson interval):", "", zero_shot, ""]
     claims = [claim for _, _, claim in claims_by_arch(runs)]
     lines += ["The paper's claims (verdict by the 95 % interval of the difference the claim rests on: **holds** "
               "above 0, **fails** below, **undecided** across 0, **unmeasured** without the runs it needs; paper "

@@ -75,7 +75,10 @@ def main(args: Args) -> None:
         split, _, preset = args.runs.name.partition("-")
         if not preset:
             raise ResultsError(f"--write-readme needs a benchmark folder named <split>-<preset>, got {args.runs}")
-        block = readme_benchmark_block(named, source, split=split, preset=preset)
+        from continual.baseline_records import read_baseline_records
+
+        baselines = read_baseline_records(Path(__file__).resolve().parents[1] / "benchmarks" / "baselines")
+        block = readme_benchmark_block(named, source, split=split, preset=preset, baselines=baselines)
         args.readme.write_text(replace_generated_block(args.readme.read_text(), README_BLOCK, block))
         print(block)
         print(f"written: {args.readme}")

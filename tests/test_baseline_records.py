@@ -63,3 +63,14 @@ def test_readme_table_is_the_one_the_committed_records_give():
     records = read_baseline_records(ROOT / "benchmarks" / "baselines")
     assert readme_baselines_table((ROOT / "README.md").read_text()) == format_baselines_table(records), (
         "README's baselines table is stale: python scripts/record_baseline.py --write-readme")
+
+
+def test_zero_shot_rows_for_the_continual_table():
+    from continual.baseline_records import zero_shot_markdown
+
+    wins = {"bed": 4, "chair": 2, "plant": 0, "toilet": 1, "tv_monitor": 3, "sofa": 2}
+    summary = {**baseline_summary(evaluation(wins), name="frontier", setting="s"), "record": "frontier_small"}
+    table = zero_shot_markdown([summary], split="hm3d", preset="small")
+    srs = [r["sr"] for r in summary["stages"]]
+    assert f"| {sum(srs) / 4:.1f} | {srs[-1]:.1f} |" in table.splitlines()[-1]  # Avg over stages, Last
+    assert zero_shot_markdown([summary], split="hm3d", preset="tiny") == ""  # another preset: no row

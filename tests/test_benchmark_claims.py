@@ -205,7 +205,10 @@ def test_commit_run_copies_records_only_and_refuses_another_run(tmp_path, runs_d
 def test_readme_block_is_the_generated_one():
     """README quotes the committed benchmark: its block must be what benchmark_table.py --write-readme gives."""
     source = "benchmarks/hm3d-small"
-    expected = readme_benchmark_block(find_runs(ROOT / source), source)
+    from continual.baseline_records import read_baseline_records
+
+    expected = readme_benchmark_block(find_runs(ROOT / source), source,
+                                      baselines=read_baseline_records(ROOT / "benchmarks" / "baselines"))
     assert generated_block((ROOT / "README.md").read_text(), README_BLOCK) == expected, (
         "README's continual-benchmark block is stale: python scripts/benchmark_table.py --runs "
         "benchmarks/hm3d-small --write-readme")
