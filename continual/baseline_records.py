@@ -11,7 +11,6 @@ interval is given.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ from typing import Any
 from cnav_sapien.splits import NUM_STAGES, seen_categories
 
 from .intervals import wilson_interval
-from .stage1_records import EPISODE_KEYS, outcomes
+from .stage1_records import outcomes, read_records, write_record
 from .tables import generated_block, replace_generated_block
 
 TABLE_BLOCK = "baselines-table"
@@ -69,23 +68,12 @@ def baseline_summary(evaluation: Mapping[str, Any], *, name: str, setting: str) 
 def write_baseline_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any],
                           command: str) -> Path:
     """Write `summary.json`, `episodes.json` (per-episode results) and `command.txt`."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = [{k: e.get(k) for k in EPISODE_KEYS} for e in evaluation["episodes"]]
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (out / "episodes.json").write_text(json.dumps(rows) + "\n")
-    (out / "command.txt").write_text(command.strip() + "\n")
-    return out
+    return write_record(out_dir, summary, evaluation, command)
 
 
 def read_baseline_records(root: str | Path) -> list[dict[str, Any]]:
-    """Every `summary.json` under `root` (sorted by folder), each with its folder as `record`."""
-    out = []
-    for path in sorted(Path(root).glob("*/summary.json")):
-        summary = json.loads(path.read_text())
-        summary["record"] = path.parent.name
-        out.append(summary)
-    return out
+    """Every record under `root` (sorted by folder), each with its folder as `record`."""
+    return read_records(root)
 
 
 def format_baselines_table(records: Sequence[Mapping[str, Any]]) -> str:

@@ -64,12 +64,10 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
     return summary
 
 
-def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any],
-                        command: str) -> Path:
-    """Write `summary.json`, `episodes.json` (per-episode results, the keys of EPISODE_KEYS) and `command.txt`."""
-    missing = [k for k in REQUIRED if k not in summary]
-    if missing:
-        raise ValueError(f"stage-1 summary lacks {', '.join(missing)}")
+def write_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any], command: str
+                 ) -> Path:
+    """Write a record folder: `summary.json`, `episodes.json` (per-episode results, the keys of EPISODE_KEYS)
+    and `command.txt` (stage-1 records here, per-stage ones in `continual.baseline_records`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = [{k: e.get(k) for k in EPISODE_KEYS} for e in evaluation["episodes"]]
@@ -79,7 +77,7 @@ def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluat
     return out
 
 
-def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
+def read_records(root: str | Path) -> list[dict[str, Any]]:
     """Every `summary.json` under `root` (sorted by folder name), each with its folder as `record`."""
     out = []
     for path in sorted(Path(root).glob("*/summary.json")):
@@ -87,6 +85,20 @@ def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
         summary["record"] = path.parent.name
         out.append(summary)
     return out
+
+
+def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any],
+                        command: str) -> Path:
+    """Write the record (`write_record`) of a stage-1 summary that has every REQUIRED key."""
+    missing = [k for k in REQUIRED if k not in summary]
+    if missing:
+        raise ValueError(f"stage-1 summary lacks {', '.join(missing)}")
+    return write_record(out_dir, summary, evaluation, command)
+
+
+def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
+    """Every stage-1 record under `root` (`read_records`)."""
+    return read_records(root)
 
 
 def format_stage1_table(records: Sequence[Mapping[str, Any]]) -> str:
