@@ -11,8 +11,8 @@
   measure how far blind exploration gets.
 - `ExpertPolicy`: plays the env's privileged shortest-path expert (`expert_action`, requested through
   `needs_expert`); an oracle whose SR should be 100, which validates the evaluation loop.
-- `FrontierPolicy` (`agents.frontier`, name `frontier`): the zero-shot map agent: frontier exploration on its
-  own open3d map and the frozen goal detector (the paper's VLFM row).
+- `FrontierPolicy` (name `frontier`): the zero-shot map agent, one `agents.frontier.FrontierExplorer` per
+  episode: frontier exploration on its own open3d map and the frozen goal detector (the paper's VLFM row).
 
 Randomness is per episode: the generator of each batch slot is seeded from the policy's `seed` and the
 slot's `episode_seed` (set by `evaluate_policy`; the slot index when absent), so results do not depend on
@@ -30,8 +30,8 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -39,11 +39,8 @@ import torch
 
 from cnav_sapien.constants import MOVE_FORWARD, NUM_ACTIONS, STOP, TURN_LEFT, TURN_RIGHT
 
-from .frontier import FrontierPolicy
+from .frontier import BLOCKED_EPS_M, FrontierConfig, FrontierExplorer, GoalCue
 from .point_map import MapError
-
-BLOCKED_EPS_M = 1e-3
-"""a forward move that changed gps by less than this was refused (moves are exactly 0.25 m)"""
 
 
 class BaselineError(ValueError):
@@ -193,7 +190,97 @@ class ExpertPolicy(BaselinePolicy):
         return _one_hot([int(a) for a in step_obs["expert_action"].reshape(-1).tolist()]), None
 
 
-BASELINES: dict[str, type] = {
+@dataclass
+class _FrontierState:
+    explorers: list[FrontierExplorer] = field(default_factory=list)
+
+
+class FrontierPolicy(BaselinePolicy):
+    """`FrontierExplorer`s for a batch of episodes, with the rollout interface of `agents.evaluation`
+    (`initial_state` / `act`, `needs_features`, `needs_depth`, `spec()` for worker processes).
+
+    The goal detector is the one fitted beside `backbones_dir` (default: the shipped default backbones), so
+    `evaluate_policy` must encode frames with those same backbones; `detector=False` explores without it and
+    never stops on a goal (a check of the explorer alone).
+    """
+
+    name = arch = "frontier"
+    needs_depth = True
+
+    def __init__(self, backbones_dir: str | None = None, detector: bool = True, pointcloud_dir: str | None = None,
+                 **config: Any):
+        known = {f.name for f in fields(FrontierConfig)}
+        unknown = sorted(set(config) - known)
+        if unknown:
+            raise MapError(f"unknown frontier option(s) {', '.join(unknown)} (expected: {', '.join(sorted(known))})")
+        self.config = FrontierConfig(**config)
+        self.detector_on = bool(detector)
+        self.needs_features = self.detector_on
+        self.pointcloud_dir = None if pointcloud_dir is None else str(pointcloud_dir)
+        self.backbones_dir = None if backbones_dir is None else str(backbones_dir)
+        self.detector = self._load_detector() if self.detector_on else None
+
+    def _load_detector(self):
+        from .goal_cues import GoalDetector, load_goal_detector
+        from .pretrain import DEFAULT_BACKBONES_DIR
+
+        heads = load_goal_detector(self.backbones_dir or DEFAULT_BACKBONES_DIR)
+        joint = int(heads["visible_weight"].shape[1])
+        columns = int(heads["bands_weight"].shape[0] // heads["visible_weight"].shape[0])
+        # only the joint width [rgb, depth] matters to the heads: rgb_dim = joint, depth_dim = 0 reads it whole
+        detector = GoalDetector(rgb_dim=joint, depth_dim=0, num_categories=int(heads["visible_weight"].shape[0]),
+                                columns=columns)
+        return detector.load_heads(heads)
+
+    def kwargs(self) -> dict[str, Any]:
+        return {"backbones_dir": self.backbones_dir, "detector": self.detector_on,
+                "pointcloud_dir": self.pointcloud_dir, **asdict(self.config)}
+
+    @property
+    def label(self) -> str:
+        return f"frontier(scoring={self.config.scoring}, detector={self.detector_on})"
+
+    def initial_state(self, batch_size: int) -> _FrontierState:
+        return _FrontierState([FrontierExplorer(self.config) for _ in range(batch_size)])
+
+    def _cues(self, step_obs: Mapping[str, torch.Tensor]) -> list[GoalCue] | None:
+        if self.detector is None:
+            return None
+        from .goal_cues import DISTANCE_SCALE
+
+        rgb, depth = step_obs["rgb_feat"].float(), step_obs["depth_feat"].float()
+        with torch.inference_mode():
+            v = self.detector.cue_vector(torch.cat([rgb, depth], dim=-1), torch.zeros(len(rgb), 0),
+                                         step_obs["objectgoal"].reshape(-1)).cpu().numpy()
+        return [GoalCue(float(r[0]), float(r[1] * DISTANCE_SCALE), r[2:].tolist()) for r in v]
+
+    def act(self, step_obs: Mapping[str, torch.Tensor], state: _FrontierState) -> tuple[torch.Tensor, _FrontierState]:
+        depth = step_obs["depth"].detach().float().cpu().numpy()
+        gps = step_obs["gps"].detach().float().cpu().numpy()
+        yaw = step_obs["compass"].detach().float().cpu().reshape(-1).numpy()
+        tilt = step_obs["tilt"].detach().float().cpu().reshape(-1).numpy()
+        active = step_obs.get("active")
+        active = [True] * len(gps) if active is None else [bool(a) for a in active.reshape(-1).tolist()]
+        cues = self._cues(step_obs)
+        logits = torch.zeros(len(gps), NUM_ACTIONS)
+        for k, explorer in enumerate(state.explorers):
+            action = STOP
+            if active[k]:
+                action = explorer.step(depth[k], gps[k], float(yaw[k]), float(tilt[k]),
+                                       None if cues is None else cues[k])
+            logits[k, action] = 1.0
+        return logits, state
+
+    def finish_episodes(self, state: _FrontierState, episode_ids: Sequence[str], successes: Sequence[bool]) -> None:
+        """Write each episode's map pictures (`--pointcloud-dir`), named by episode id."""
+        if self.pointcloud_dir is None:
+            return
+        for explorer, episode_id, success in zip(state.explorers, episode_ids, successes, strict=False):
+            title = f"{episode_id}: {'success' if success else 'failure'} ({explorer.outcome}, {explorer.t} steps)"
+            explorer.write_pictures(self.pointcloud_dir, episode_id, title)
+
+
+BASELINES: dict[str, type[BaselinePolicy]] = {
     "random": RandomPolicy, "forward": ForwardUntilBlockedPolicy, "expert": ExpertPolicy, "frontier": FrontierPolicy}
 
 

@@ -38,23 +38,23 @@ Examples:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import torch
 from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
-from cnav_sapien.constants import MOVE_FORWARD, NAV, NUM_ACTIONS, STOP, TURN_LEFT, TURN_RIGHT
+from cnav_sapien.constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
 from cnav_sapien.geodesic import grid_graph
+from cnav_sapien.geometry import wrap_angle
 
 from .point_map import MapConfig, MapError, PointMap, camera_to_episode, focal_px
 
 BLOCKED_EPS_M = 1e-3
-"""a forward move that changed gps by less than this was refused (moves are exactly 0.25 m)"""
+"""a forward move that changed gps by less than this was refused (moves are exactly 0.25 m); also the
+forward-until-blocked baseline's test (`agents.baselines`)"""
 FRONTIER_SCORINGS = ("nearest", "detector")
 
 
@@ -124,10 +124,6 @@ class GoalCue:
     visible: float
     distance_m: float
     bands: Sequence[float]
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass
@@ -379,7 +375,7 @@ class FrontierExplorer:
         return self._turn_toward(math.atan2(waypoint[1] - y, waypoint[0] - x), yaw)
 
     def _turn_toward(self, bearing: float, yaw: float, always: bool = False) -> int:
-        error = _wrap(bearing - yaw)
+        error = wrap_angle(bearing - yaw)
         if not always and abs(error) <= math.radians(self.config.heading_tolerance_deg):
             return MOVE_FORWARD
         return TURN_LEFT if error > 0 else TURN_RIGHT
@@ -434,105 +430,3 @@ class FrontierExplorer:
         fig.savefig(png)
         plt.close(fig)
         return [ply, png]
-
-
-# ---------------------------------------------------------------------------------------------- policy
-@dataclass
-class _FrontierState:
-    explorers: list[FrontierExplorer] = field(default_factory=list)
-
-
-class FrontierPolicy:
-    """`FrontierExplorer`s for a batch of episodes, with the rollout interface of `agents.evaluation`
-    (`initial_state` / `act`, `needs_features`, `needs_depth`, `spec()` for worker processes).
-
-    The goal detector is the one fitted beside `backbones_dir` (default: the shipped default backbones), so
-    `evaluate_policy` must encode frames with those same backbones; `detector=False` explores without it and
-    never stops on a goal (a check of the explorer alone).
-    """
-
-    name = arch = "frontier"
-    needs_expert = False
-    needs_depth = True
-    training = False
-
-    def __init__(self, backbones_dir: str | None = None, detector: bool = True, pointcloud_dir: str | None = None,
-                 **config: Any):
-        known = {f.name for f in fields(FrontierConfig)}
-        unknown = sorted(set(config) - known)
-        if unknown:
-            raise MapError(f"unknown frontier option(s) {', '.join(unknown)} (expected: {', '.join(sorted(known))})")
-        self.config = FrontierConfig(**config)
-        self.detector_on = bool(detector)
-        self.needs_features = self.detector_on
-        self.pointcloud_dir = None if pointcloud_dir is None else str(pointcloud_dir)
-        self.backbones_dir = None if backbones_dir is None else str(backbones_dir)
-        self.detector = self._load_detector() if self.detector_on else None
-
-    def _load_detector(self):
-        from .goal_cues import GoalDetector, load_goal_detector
-        from .pretrain import DEFAULT_BACKBONES_DIR
-
-        heads = load_goal_detector(self.backbones_dir or DEFAULT_BACKBONES_DIR)
-        joint = int(heads["visible_weight"].shape[1])
-        columns = int(heads["bands_weight"].shape[0] // heads["visible_weight"].shape[0])
-        # only the joint width [rgb, depth] matters to the heads: rgb_dim = joint, depth_dim = 0 reads it whole
-        detector = GoalDetector(rgb_dim=joint, depth_dim=0, num_categories=int(heads["visible_weight"].shape[0]),
-                                columns=columns)
-        return detector.load_heads(heads)
-
-    def kwargs(self) -> dict[str, Any]:
-        return {"backbones_dir": self.backbones_dir, "detector": self.detector_on,
-                "pointcloud_dir": self.pointcloud_dir, **asdict(self.config)}
-
-    def spec(self) -> dict[str, Any]:
-        return {"name": self.name, "kwargs": self.kwargs()}
-
-    @property
-    def label(self) -> str:
-        return f"frontier(scoring={self.config.scoring}, detector={self.detector_on})"
-
-    def eval(self) -> FrontierPolicy:
-        return self
-
-    def train(self, mode: bool = True) -> FrontierPolicy:
-        return self
-
-    def initial_state(self, batch_size: int) -> _FrontierState:
-        return _FrontierState([FrontierExplorer(self.config) for _ in range(batch_size)])
-
-    def _cues(self, step_obs: Mapping[str, torch.Tensor]) -> list[GoalCue] | None:
-        if self.detector is None:
-            return None
-        from .goal_cues import DISTANCE_SCALE
-
-        rgb, depth = step_obs["rgb_feat"].float(), step_obs["depth_feat"].float()
-        with torch.inference_mode():
-            v = self.detector.cue_vector(torch.cat([rgb, depth], dim=-1), torch.zeros(len(rgb), 0),
-                                         step_obs["objectgoal"].reshape(-1)).cpu().numpy()
-        return [GoalCue(float(r[0]), float(r[1] * DISTANCE_SCALE), r[2:].tolist()) for r in v]
-
-    def act(self, step_obs: Mapping[str, torch.Tensor], state: _FrontierState) -> tuple[torch.Tensor, _FrontierState]:
-        depth = step_obs["depth"].detach().float().cpu().numpy()
-        gps = step_obs["gps"].detach().float().cpu().numpy()
-        yaw = step_obs["compass"].detach().float().cpu().reshape(-1).numpy()
-        tilt = step_obs["tilt"].detach().float().cpu().reshape(-1).numpy()
-        active = step_obs.get("active")
-        active = [True] * len(gps) if active is None else [bool(a) for a in active.reshape(-1).tolist()]
-        cues = self._cues(step_obs)
-        logits = torch.zeros(len(gps), NUM_ACTIONS)
-        for k, explorer in enumerate(state.explorers):
-            action = STOP
-            if active[k]:
-                action = explorer.step(depth[k], gps[k], float(yaw[k]), float(tilt[k]),
-                                       None if cues is None else cues[k])
-            logits[k, action] = 1.0
-        return logits, state
-
-    def finish_episodes(self, state: _FrontierState, episode_ids: Sequence[str], successes: Sequence[bool]) -> None:
-        """Write each episode's map pictures (`--pointcloud-dir`), named by episode id."""
-        if self.pointcloud_dir is None:
-            return
-        for explorer, episode_id, success in zip(state.explorers, episode_ids, successes, strict=False):
-            title = f"{episode_id}: {'success' if success else 'failure'} ({explorer.outcome}, {explorer.t} steps)"
-            explorer.write_pictures(self.pointcloud_dir, episode_id, title)

@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from agents.frontier import FrontierConfig, FrontierExplorer, FrontierPolicy, GoalCue
+from agents.baselines import FrontierPolicy
+from agents.frontier import FrontierConfig, FrontierExplorer, GoalCue
 from agents.point_map import MapConfig, MapError, PointMap
 from cnav_sapien.constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT
 
