@@ -22,8 +22,10 @@ setup: $(STAMP)
 demo: setup
 	$(PY) scripts/demo.py
 
+# two workers, one test file each at a time (module fixtures stay in one process; each worker has its own data
+# folder, tests/conftest.py); the 15 slowest tests are printed so that the suite's time stays visible
 test: setup
-	$(PY) -m pytest -x -q tests
+	$(PY) -m pytest -x -q -n 2 --dist loadfile --durations=15 tests
 
 lint: setup
 	.venv/bin/ruff check cnav_sapien agents continual scripts tests

@@ -22,9 +22,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from cnav_sapien.constants import NUM_ACTIONS, PAPER
+from cnav_sapien.constants import NUM_ACTIONS
 
 from .files import atomic_torch_save, state_dict_digest
+from .hyperparams import PAPER
 from .policy import NavPolicy, PolicyConfig
 from .registry import check_arch, make_policy
 

@@ -56,6 +56,7 @@ from .evaluation.rollout import check_compatible
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
 from .stage_data import FeatureStageData
 from .training import StageDataConfig, learning_rate, load_backbones_for, resolve_demo_noise, stage_features
+from .training import batch_size as bc_batch_size
 
 ON_POLICY_ID = 100_000_000
 ROUND_STRIDE = 1_000_000
@@ -243,7 +244,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     labels = OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     episodes = spread_episodes(get_episodes(cfg.split, cfg.stage, "train", cfg.preset, library=cfg.library),
                                cfg.episodes_per_category)
-    batch_size = cfg.batch_size or preset.batch_size
+    batch_size = bc_batch_size(cfg)
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
                        workers=cfg.eval_workers, max_steps=eval_max_steps, seed=cfg.seed, library=cfg.library,
                        episodes_limit=cfg.eval_episodes_per_category, progress=progress,

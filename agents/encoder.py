@@ -28,10 +28,11 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import nn
 
-from cnav_sapien.constants import NO_PREV_ACTION, NUM_CATEGORIES, PAPER
+from cnav_sapien.constants import NO_PREV_ACTION, NUM_CATEGORIES
 
 from .bev_map import BEV_CHANNELS
 from .goal_cues import CUE_DIM, GoalDetector
+from .hyperparams import PAPER
 
 GOAL_KINDS = ("text", "learned")
 

@@ -21,11 +21,10 @@ from dataclasses import asdict, dataclass, fields
 import torch
 from torch import nn
 
-from cnav_sapien.constants import PAPER
-
 from .bev_map import BEV_CHANNELS, BevConfig
 from .decoders.base import ActionDecoder
 from .encoder import MultimodalEncoder
+from .hyperparams import PAPER
 
 
 class PolicyError(ValueError):

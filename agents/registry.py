@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cnav_sapien.constants import PAPER
-
 from .decoders.bev import BevDecoder
 from .decoders.llm import LLMDecoder, SmallLLMConfig
 from .decoders.rnn import RNNDecoder
@@ -22,6 +20,7 @@ from .encoder import MultimodalEncoder
 from .files import GOAL_EMBEDDINGS_PATH, TOKENIZER_DIR
 from .goal_cues import GoalDetector, load_goal_detector
 from .goal_text import load_goal_embeddings
+from .hyperparams import PAPER
 from .policy import NavPolicy, PolicyConfig, PolicyError
 
 ARCHS: tuple[str, ...] = ("rnn", "transformer", "bev", "llm")

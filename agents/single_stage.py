@@ -35,6 +35,7 @@ from .training import (
     stage_features,
     train_steps,
 )
+from .training import batch_size as bc_batch_size
 
 FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
 
@@ -106,7 +107,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     backbones = load_backbones_for(run_cfg)
     detector = goal_detector_for(cfg)
     data = stage_features(run_cfg, cfg.stage, backbones)
-    batch_size = cfg.batch_size or preset.batch_size
+    batch_size = bc_batch_size(cfg)
     held_out_houses: list[int] = []
     validate = None
     if cfg.holdout_houses:
@@ -114,7 +115,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
         validate = lambda p: teacher_forced_metrics(p, held_out.batches(batch_size))["bc_loss"]  # noqa: E731
     policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     epoch_batches = len(data.batches(batch_size))
-    steps = train_steps(cfg, preset, epoch_batches)
+    steps = train_steps(cfg, epoch_batches)
     lr = learning_rate(cfg)
     log = train_bc(policy, lambda: data.batches(batch_size), steps=steps, lr=lr, progress=progress,
                    validate=validate, validate_every=cfg.validate_every or epoch_batches)

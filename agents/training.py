@@ -14,12 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cnav_sapien.assets import data_root
-from cnav_sapien.constants import PAPER
 from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import directory_lock
 
 from .config import PolicyOptions
 from .evaluation.rollout import check_decoding
+from .hyperparams import PAPER, training_schedule
 from .policy import PolicyConfig
 from .registry import make_policy
 from .stage_data import FeatureStageData
@@ -152,11 +152,18 @@ def stage_features(cfg, stage: int, backbones) -> FeatureStageData:
                             length_buckets=cfg.length_buckets)
 
 
-def train_steps(cfg, preset, epoch_batches: int) -> int:
-    """Optimiser steps of one stage: epochs x batches per epoch, capped by the run's or the preset's cap."""
-    steps = (cfg.epochs or preset.epochs) * epoch_batches
-    cap = cfg.max_train_steps if cfg.max_train_steps is not None else preset.max_train_steps
+def train_steps(cfg, epoch_batches: int) -> int:
+    """Optimiser steps of one stage: epochs x batches per epoch, capped by the run's or the preset's cap
+    (`cfg.epochs` / `cfg.max_train_steps`, else the preset's `TrainingSchedule`)."""
+    schedule = training_schedule(cfg.preset)
+    steps = (cfg.epochs or schedule.epochs) * epoch_batches
+    cap = cfg.max_train_steps if cfg.max_train_steps is not None else schedule.max_train_steps
     return max(1, min(steps, cap) if cap is not None else steps)
+
+
+def batch_size(cfg) -> int:
+    """Trajectories per BC batch: the run's, else the preset's schedule's (the paper's 32 for small)."""
+    return cfg.batch_size or training_schedule(cfg.preset).batch_size
 
 
 def learning_rate(cfg) -> float:

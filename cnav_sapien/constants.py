@@ -1,8 +1,9 @@
-"""Every constant of the benchmark and of the paper, in one place.
+"""Every constant of the simulator and the benchmark task, in one place.
 
-Why one module: the paper's hyper-parameters (step sizes, success radius, inflection weight, loss weights,
-LoRA rank, replay budget ...) are referred to by the simulator, the agents and the continual strategies;
-keeping them here means a single edit changes them everywhere, and results can log them verbatim.
+Why one module: the task's constants (actions, step sizes, success radius, camera, episode length, the
+searching expert) are referred to by the simulator, the agents and the continual strategies; keeping them here
+means a single edit changes them everywhere, and results can log them verbatim. The paper's *training*
+hyper-parameters (learning rates, epochs, loss weights, LoRA, replay, LOF) live in `agents.hyperparams`.
 """
 
 from __future__ import annotations
@@ -59,38 +60,6 @@ class NavConstants:
 
 
 @dataclass(frozen=True)
-class PaperHyperParams:
-    """Training and continual-learning hyper-parameters of C-Nav (paper Sec. 5.1 and appendix B)."""
-
-    inflection_gamma: float = 3.48
-    lr: float = 3e-4
-    lr_llm: float = 1e-4
-    weight_decay_llm: float = 0.1
-    warmup_steps: int = 1000
-    batch_size: int = 32
-    epochs: int = 25
-    lambda_kd: float = 5.0
-    lambda_fr: float = 5.0
-    lwf_coef: float = 0.2
-    merge_current: float = 0.7
-    merge_previous: float = 0.3
-    lora_rank: int = 16
-    lora_alpha: int = 32
-    lora_dropout: float = 0.1
-    replay_per_category: int = 80
-    keyframe_ratio: float = 0.5
-    lof_threshold: float = 1.0
-    lof_k: int = 20
-    transformer_layers: int = 4
-    transformer_dropout: float = 0.1
-    lstm_layers: int = 2
-    # encoder projection sizes: rgb, depth, pose, previous action, goal
-    proj_dims: tuple[int, int, int, int, int] = (256, 128, 64, 32, 32)
-    # LLM variant: rgb, depth, pose, previous action (= 896, Qwen2-0.5B's hidden size)
-    proj_dims_llm: tuple[int, int, int, int] = (400, 400, 64, 32)
-
-
-@dataclass(frozen=True)
 class SearchExpertConstants:
     """The searching expert (`cnav_sapien.expert.SearchExpert`); not the paper's (it trains on human
     demonstrations, which search: HM3D's average 127.5 steps, where a shortest path takes about 40)."""
@@ -102,10 +71,10 @@ class SearchExpertConstants:
 
 
 NAV = NavConstants()
-PAPER = PaperHyperParams()
 SEARCH = SearchExpertConstants()
 
 
 def constants_as_dict() -> dict:
-    """Both constant groups as plain dicts, for logging next to results."""
-    return {"nav": asdict(NAV), "paper": asdict(PAPER), "search_expert": asdict(SEARCH)}
+    """The simulator's constant groups as plain dicts, for logging next to results (the training ones:
+    `agents.hyperparams.PAPER`)."""
+    return {"nav": asdict(NAV), "search_expert": asdict(SEARCH)}

@@ -26,7 +26,7 @@ Short trajectories: with ``L <= k`` the neighbourhood size is ``k = L - 1`` (skl
 ``L <= 2`` LOF is uninformative (``L = 2`` gives exactly 1, ``L = 1`` is defined as 1) and
 :func:`select_keyframes` keeps every frame, subject only to the budget cap.
 
-This module depends on torch alone. Its defaults equal ``cnav_sapien.constants.PAPER`` (``lof_k``,
+This module depends on torch alone. Its defaults equal ``agents.hyperparams.PAPER`` (``lof_k``,
 ``lof_threshold``, ``keyframe_ratio``), which a test asserts; they are repeated here so the module works in
 any torchrl project.
 """

@@ -27,6 +27,7 @@ from agents.config import BcOptions, DataOptions, DecodingOptions, EvalOptions, 
 from agents.evaluation import EvaluationError, evaluate_policy
 from agents.evaluation.rollout import check_compatible
 from agents.feature_cache import backbone_id
+from agents.hyperparams import PAPER, training_schedule
 from agents.policy import PolicyConfig
 from agents.registry import check_arch
 from agents.stage_data import FeatureStageData
@@ -41,6 +42,7 @@ from agents.training import (
     stage_features,
     train_steps,
 )
+from agents.training import batch_size as bc_batch_size
 from cnav_sapien.constants import constants_as_dict
 from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
@@ -188,7 +190,7 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
             raise RunError(f"run folder {run_dir} {mismatch}; use another --out or --run-name")
     elif create:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(config_path, {"identity": cfg.identity(), "constants": constants_as_dict(),
+        _write_json(config_path, {"identity": cfg.identity(), "constants": run_constants(),
                                   "backbones_id": backbones_id})
     return run_dir
 
@@ -254,8 +256,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         if given:
             log = {"steps": 0, "final": {}, "history": []}
         else:
-            batch_size = cfg.batch_size or preset.batch_size
-            steps = train_steps(cfg, preset, len(strategy.training_batches(data, batch_size)))
+            batch_size = bc_batch_size(cfg)
+            steps = train_steps(cfg, len(strategy.training_batches(data, batch_size)))
             lr = learning_rate(cfg)
             log = train_bc(policy, partial(strategy.training_batches, data, batch_size), steps=steps,
                            lr=lr, extra_loss=strategy.extra_loss, progress=progress)
@@ -280,7 +282,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     results = RunResults(
         arch=cfg.arch, method=cfg.method, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
         stages=[StageResult.from_json(r) for r in stage_results], memory=memory, ablations=list(cfg.ablations),
-        stage_order=list(cfg.stage_order), hyperparameters={**cfg.identity(), "constants": constants_as_dict(),
+        stage_order=list(cfg.stage_order), hyperparameters={**cfg.identity(), "constants": run_constants(),
                                                             **_first_stage_provenance(run_dir)},
     ).finalize()
     save_results(run_dir / "results.json", results)
@@ -378,8 +380,14 @@ def load_first_stage_policy(cfg: RunConfig, backbones):
     return policy
 
 
+def run_constants() -> dict:
+    """The constants a run logs in `config.json` / `results.json`: the simulator's and the paper's training
+    hyper-parameters (the keys runs have always had: nav, paper, search_expert)."""
+    return {**constants_as_dict(), "paper": asdict(PAPER)}
+
+
 def _per_category(cfg: RunConfig, preset) -> int:
-    return preset.replay_per_category
+    return training_schedule(cfg.preset).replay_per_category
 
 
 def _strategy_options(cfg: RunConfig, preset) -> dict:

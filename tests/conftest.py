@@ -14,6 +14,10 @@ os.environ.setdefault("CNAV_CACHE", str(Path(__file__).resolve().parent.parent /
 os.environ.setdefault("CNAV_DATA", _TMP)
 os.environ.setdefault("LP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs two workers on the two cores: torch with two threads per worker collapses when the other
+    # worker holds the second core (set before torch is imported, so its default is one thread)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="module")

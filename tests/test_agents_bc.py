@@ -19,10 +19,11 @@ from agents.bc import (
     train_bc,
     warmup_linear_decay,
 )
+from agents.hyperparams import PAPER
 from agents.policy import PolicyConfig
 from agents.registry import ARCHS, make_policy
 from agents.synthetic import random_batch, toy_batch
-from cnav_sapien.constants import NUM_ACTIONS, PAPER
+from cnav_sapien.constants import NUM_ACTIONS
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -7,10 +7,11 @@ import copy
 import pytest
 import torch
 
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy, PolicyConfig, PolicyError
 from agents.registry import ARCHS, make_policy
 from agents.synthetic import random_batch
-from cnav_sapien.constants import NUM_ACTIONS, PAPER
+from cnav_sapien.constants import NUM_ACTIONS
 
 B, T = 3, 9
 

@@ -48,7 +48,7 @@ def random_features(length: int, dim: int, seed: int = 0) -> torch.Tensor:
 
 
 def test_defaults_match_paper_constants():
-    from cnav_sapien.constants import PAPER
+    from agents.hyperparams import PAPER
 
     assert lof.DEFAULT_LOF_K == PAPER.lof_k
     assert lof.DEFAULT_LOF_THRESHOLD == PAPER.lof_threshold
@@ -214,7 +214,7 @@ def test_lof_selector_is_select_keyframes():
 def test_the_default_lof_selector_keeps_at_most_half_of_each_trajectory():
     """`selector="lof"` is the paper's selection, LOF > 1 capped at 50 %: on random features LOF > 1 alone
     keeps more than half of the frames (the cap binds), with it exactly half."""
-    from cnav_sapien.constants import PAPER
+    from agents.hyperparams import PAPER
     from continual.feature_buffer import FeatureBuffer
 
     kept, uncapped = [], []

@@ -34,3 +34,19 @@ def test_eval_and_val_episodes_do_not_depend_on_the_training_data_fields():
 def test_unknown_preset_is_one_line():
     with pytest.raises(PresetError, match="unknown preset 'huge'.*small_x3"):
         get_preset("huge")
+
+
+def test_every_preset_has_a_training_schedule_and_the_simulator_none():
+    """How long a preset trains lives beside the agents (`agents.hyperparams`), not in the simulator's presets:
+    every preset name has a schedule, and `Preset` carries no training field."""
+    from agents.hyperparams import PAPER, SCHEDULES, TrainingSchedule, training_schedule
+    from cnav_sapien.presets import PRESETS
+
+    assert set(SCHEDULES) == set(PRESETS)
+    training = {"epochs", "batch_size", "max_train_steps", "replay_per_category"}
+    assert training == {f for f in TrainingSchedule.__dataclass_fields__}
+    assert not training & set(asdict(get_preset("small")))
+    assert training_schedule("small").batch_size == PAPER.batch_size and training_schedule("small").epochs == 25
+    assert training_schedule("tiny").max_train_steps == 40
+    with pytest.raises(ValueError, match="no training schedule for preset 'huge'"):
+        training_schedule("huge")

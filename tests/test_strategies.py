@@ -11,10 +11,10 @@ from tensordict import TensorDict
 
 from agents.batches import collate_trajectories
 from agents.bc import bc_loss, load_policy, save_policy, train_bc
+from agents.hyperparams import PAPER
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from agents.synthetic import toy_batch
-from cnav_sapien.constants import PAPER
 from continual.strategies import (
     ABLATIONS,
     CNavStrategy,

@@ -7,8 +7,9 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
-from cnav_sapien.constants import NUM_ACTIONS, PAPER
+from cnav_sapien.constants import NUM_ACTIONS
 
+from ..hyperparams import PAPER
 from .base import ActionDecoder
 
 

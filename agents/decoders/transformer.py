@@ -15,8 +15,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cnav_sapien.constants import NUM_ACTIONS, PAPER
+from cnav_sapien.constants import NUM_ACTIONS
 
+from ..hyperparams import PAPER
 from .base import ActionDecoder, DecoderError
 
 POSITION_KINDS = ("learned", "sinusoidal")

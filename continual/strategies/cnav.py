@@ -30,8 +30,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from agents.bc import bc_loss
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
-from cnav_sapien.constants import PAPER
 from continual.feature_buffer import FeatureBuffer
 from continual.keyframes import SELECTORS, KeyframeSelector, make_selector
 

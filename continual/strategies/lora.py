@@ -21,8 +21,8 @@ from typing import ClassVar
 import torch
 from torch import nn
 
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
-from cnav_sapien.constants import PAPER
 
 from .base import StageData, Strategy, StrategyError
 

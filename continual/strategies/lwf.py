@@ -8,8 +8,8 @@ from typing import ClassVar
 import torch
 import torch.nn.functional as F
 
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
-from cnav_sapien.constants import PAPER
 
 from .base import StageData, Strategy, StrategyError, follow_device, frozen_copy, masked_mean, module_bytes
 

@@ -6,8 +6,8 @@ from typing import ClassVar
 
 import torch
 
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
-from cnav_sapien.constants import PAPER
 
 from .base import StageData, Strategy, StrategyError
 

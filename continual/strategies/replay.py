@@ -8,8 +8,8 @@ from typing import Any, ClassVar
 from tensordict import TensorDict
 
 from agents.batches import SizedBatches, TrajectoryBatches
+from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
-from cnav_sapien.constants import PAPER
 
 from .base import (
     MixedBatches,
