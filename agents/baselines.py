@@ -224,13 +224,7 @@ class FrontierPolicy(BaselinePolicy):
         from .goal_cues import GoalDetector, load_goal_detector
         from .pretrain import DEFAULT_BACKBONES_DIR
 
-        heads = load_goal_detector(self.backbones_dir or DEFAULT_BACKBONES_DIR)
-        joint = int(heads["visible_weight"].shape[1])
-        columns = int(heads["bands_weight"].shape[0] // heads["visible_weight"].shape[0])
-        # only the joint width [rgb, depth] matters to the heads: rgb_dim = joint, depth_dim = 0 reads it whole
-        detector = GoalDetector(rgb_dim=joint, depth_dim=0, num_categories=int(heads["visible_weight"].shape[0]),
-                                columns=columns)
-        return detector.load_heads(heads)
+        return GoalDetector.from_heads(load_goal_detector(self.backbones_dir or DEFAULT_BACKBONES_DIR))
 
     def kwargs(self) -> dict[str, Any]:
         return {"backbones_dir": self.backbones_dir, "detector": self.detector_on,

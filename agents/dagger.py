@@ -55,8 +55,8 @@ from .evaluation.records import EvalResult, format_outcomes, outcome_counts
 from .evaluation.rollout import check_compatible
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
 from .stage_data import FeatureStageData
-from .training import StageDataConfig, learning_rate, load_backbones_for, resolve_demo_noise, stage_features
 from .training import batch_size as bc_batch_size
+from .training import learning_rate, load_backbones_for, stage_data_config, stage_features
 
 ON_POLICY_ID = 100_000_000
 ROUND_STRIDE = 1_000_000
@@ -230,11 +230,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
     out = _prepare_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
-    run_cfg = StageDataConfig(arch=policy.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                              collect_workers=cfg.collect_workers,
-                              demo_noise=resolve_demo_noise(cfg.demo_noise, preset), demo_expert=cfg.demo_expert,
-                              library=cfg.library, backbones=cfg.backbones,
-                              length_buckets=cfg.length_buckets, lr=cfg.lr)
+    run_cfg = stage_data_config(cfg, arch=policy.arch)
     backbones = load_backbones_for(run_cfg)
     max_steps = cfg.max_steps or preset.eval_max_steps
     eval_max_steps = cfg.eval_max_steps or preset.eval_max_steps

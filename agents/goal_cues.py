@@ -91,6 +91,15 @@ class GoalDetector(nn.Module):
         return self
 
     @classmethod
+    def from_heads(cls, heads: Mapping[str, torch.Tensor]) -> GoalDetector:
+        """A fitted detector of the heads' own shapes (`load_goal_detector`'s output), for users of the detector
+        outside a policy (the frontier agent): only the joint [rgb, depth] width matters to the heads, so the
+        whole width is taken as rgb."""
+        categories, joint = (int(n) for n in heads["visible_weight"].shape)
+        columns = int(heads["bands_weight"].shape[0]) // categories
+        return cls(rgb_dim=joint, depth_dim=0, num_categories=categories, columns=columns).load_heads(heads)
+
+    @classmethod
     def from_objective(cls, objective: BackbonePretrainObjective, rgb_dim: int, depth_dim: int) -> GoalDetector:
         detector = cls(rgb_dim, depth_dim, num_categories=objective.num_categories, columns=objective.columns)
         heads = {"visible_weight": objective.visible.weight, "visible_bias": objective.visible.bias,

@@ -31,7 +31,7 @@ from .training import (
     learning_rate,
     load_backbones_for,
     new_policy,
-    resolve_demo_noise,
+    stage_data_config,
     stage_features,
     train_steps,
 )
@@ -98,11 +98,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                        f"got {cfg.holdout_houses}")
     categories = list(stage_categories(cfg.split, cfg.stage))
     torch.set_num_threads(cfg.torch_threads)
-    run_cfg = StageDataConfig(arch=cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
-                              collect_workers=cfg.collect_workers,
-                              demo_noise=resolve_demo_noise(cfg.demo_noise, preset), demo_expert=cfg.demo_expert,
-                              library=cfg.library, backbones=cfg.backbones,
-                              random_start=cfg.random_start, length_buckets=cfg.length_buckets)
+    run_cfg = stage_data_config(cfg)
     torch.manual_seed(cfg.seed)
     backbones = load_backbones_for(run_cfg)
     detector = goal_detector_for(cfg)

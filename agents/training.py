@@ -16,6 +16,7 @@ from pathlib import Path
 from cnav_sapien.assets import data_root
 from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import directory_lock
+from cnav_sapien.presets import get_preset
 
 from .config import PolicyOptions
 from .evaluation.rollout import check_decoding
@@ -46,6 +47,18 @@ class StageDataConfig:
     random_start: float = 0.0
     length_buckets: int = 0
     lr: float | None = None
+
+
+def stage_data_config(cfg, arch: str | None = None) -> StageDataConfig:
+    """The `StageDataConfig` of a configuration built of `agents.config`'s groups (single-stage training,
+    DAgger): its data and training options, the preset's DART noise unless given; `arch` where the policy
+    decides it (DAgger's checkpoint)."""
+    return StageDataConfig(arch=arch or cfg.arch, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
+                           collect_workers=cfg.collect_workers,
+                           demo_noise=resolve_demo_noise(cfg.demo_noise, get_preset(cfg.preset)),
+                           demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
+                           random_start=getattr(cfg, "random_start", 0.0), length_buckets=cfg.length_buckets,
+                           lr=cfg.lr)
 
 
 def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False) -> dict:

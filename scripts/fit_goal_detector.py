@@ -1,6 +1,7 @@
 """Fit the goal detector (`agents.goal_cues`) to frozen backbones on labelled pretraining frames.
 
-    python scripts/fit_goal_detector.py                       # the shipped assets/backbones
+    python scripts/fit_goal_detector.py                       # the default assets/backbones_efficientnet
+    python scripts/fit_goal_detector.py --backbones assets/backbones   # the small CNNs
     python scripts/fit_goal_detector.py --val-houses 3 --no-save   # held-out metrics only
 
 Writes goal_detector.pt / goal_detector.json beside the backbones' weights; `--goal-cues` in
@@ -20,8 +21,9 @@ from cnav_sapien.cli import run_cli
 
 @dataclass
 class Args:
-    backbones: Path = Path("assets/backbones")
-    """folder of the backbone weights the detector is fitted to (and written beside)"""
+    backbones: Path = Path("assets/backbones_efficientnet")
+    """folder of the backbone weights the detector is fitted to (and written beside): the default backbones
+    (`agents.pretrain.DEFAULT_BACKBONES_DIR`) unless given"""
     preset: str = "small"
     """preset whose pretraining houses (seed range 2000000..) provide the frames"""
     frames: int = 14000

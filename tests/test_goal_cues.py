@@ -74,6 +74,18 @@ def test_cue_vector_is_the_goal_rows_of_the_heads():
         torch.testing.assert_close(cues[i], torch.cat([vis[None], dist[None], bands]))
 
 
+def test_from_heads_answers_as_the_policy_s_detector():
+    """The frontier agent's detector (`from_heads`, the heads' own shapes) gives the cues of a detector built
+    with the policy's [rgb, depth] split, on the joint features."""
+    heads = random_heads(3, 2)
+    split, whole = GoalDetector(rgb_dim=3, depth_dim=2).load_heads(heads), GoalDetector.from_heads(heads)
+    assert bool(whole.fitted) and whole.columns == split.columns
+    rgb, depth = torch.randn(4, 3), torch.randn(4, 2)
+    goal = torch.tensor([0, 1, 5, 19])
+    torch.testing.assert_close(whole.cue_vector(torch.cat([rgb, depth], dim=-1), torch.zeros(4, 0), goal),
+                               split.cue_vector(rgb, depth, goal))
+
+
 def test_unfitted_detector_refuses_to_answer():
     with pytest.raises(BackboneError, match="not loaded"):
         GoalDetector(3, 2).cue_vector(torch.zeros(1, 3), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long))
