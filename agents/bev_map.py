@@ -45,8 +45,8 @@ class BevConfig:
     size: int = 32
     cell_m: float = 0.2
     world_radius_m: float = 32.0
-    obstacle_min_m: float = 0.1
-    obstacle_max_m: float = NAV.robot_height_m
+    obstacle_min_m: float = NAV.body_band_m[0]  # the robot's body band, as the simulator's collision grid
+    obstacle_max_m: float = NAV.body_band_m[1]
     pixel_stride: int = 4
 
     @property

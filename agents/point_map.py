@@ -34,7 +34,6 @@ from pathlib import Path
 import numpy as np
 
 from cnav_sapien.constants import NAV
-from cnav_sapien.geodesic import BAND
 
 
 class MapError(ValueError):
@@ -71,8 +70,8 @@ class MapConfig:
     radius_m: float = 16.0
     voxel_m: float = 0.1
     pixel_stride: int = 2
-    obstacle_min_m: float = BAND[0]
-    obstacle_max_m: float = BAND[1]
+    obstacle_min_m: float = NAV.body_band_m[0]
+    obstacle_max_m: float = NAV.body_band_m[1]
     carve_max_m: float = 5.0
     carve_stride: int = 2
     fuse_every: int = 25

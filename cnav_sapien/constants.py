@@ -46,6 +46,7 @@ class NavConstants:
     hfov_deg: float = 79.0
     robot_radius_m: float = 0.18
     robot_height_m: float = 1.0
+    floor_clearance_m: float = 0.1  # what lies lower than this (rugs, thresholds) never blocks the robot
     success_distance_m: float = 1.0
     # Not the paper's: how close the shortest-path expert walks to the goal's footprint before it stops. An
     # expert that stops as soon as it enters the 1.0 m region puts every demonstrated `stop` on that region's
@@ -57,6 +58,12 @@ class NavConstants:
     image_size: int = 128
     depth_min_m: float = 0.0
     depth_max_m: float = 10.0
+
+    @property
+    def body_band_m(self) -> tuple[float, float]:
+        """Heights above the floor the robot's body occupies: what is inside blocks it (the simulator's
+        collision grid, the bev map and the frontier agent's map all use this band)."""
+        return (self.floor_clearance_m, self.robot_height_m)
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from .scenes.spec import ObjectSpec, SceneSpec
 
 GEODESIC_VERSION = 2  # bump when distances or goal regions change
 CELL_M = 0.05
-BAND = (0.1, NAV.robot_height_m)  # heights the robot's body occupies
+BAND = NAV.body_band_m  # heights the robot's body occupies
 
 
 def object_transform(obj: ObjectSpec) -> np.ndarray:
