@@ -134,6 +134,48 @@ def clip_encoder(checkpoint: Path) -> Encoder:
     return lambda rgb, depth: {"clip_rn50": rgb_net(rgb)}
 
 
+def detector_auroc(backbones, detector, frames: Mapping[str, torch.Tensor]) -> dict[str, float]:
+    """Per category (enough positives and negatives, as the probe): ROC AUC of a *fitted* goal detector's
+    visible logit (`agents.goal_cues`, the one `--goal-cues` and the stop gate read) on labelled frames, with the
+    probe's labels. No refit: it measures the detector as the policies use it, so the same detector scored on
+    val houses (train furniture models) and eval houses (unseen models) shows how much of its recognition
+    carries over to unseen models."""
+    from sklearn.metrics import roc_auc_score
+
+    logits = []
+    for i in tqdm(range(0, len(frames["rgb"]), 256), desc="detector", disable=len(frames["rgb"]) <= 256):
+        rgb, depth = backbones.encode_frames(frames["rgb"][i:i + 256], frames["depth"][i:i + 256].float())
+        with torch.no_grad():
+            logits.append(detector.logits(rgb, depth)["visible"])
+    scores, labels = torch.cat(logits).numpy(), probe_labels(frames)
+    return {name: round(float(roc_auc_score(labels[:, c], scores[:, c])), 4) for c, name in enumerate(CATEGORIES)
+            if min(labels[:, c].sum(), (~labels[:, c]).sum()) >= MIN_POSITIVES}
+
+
+def score_detectors(backbones_dirs: list[Path], preset: str = "small", *, frames: int = 2800,
+                    cache_dir: Path | None = None, seed: int = 0) -> dict[str, dict]:
+    """`detector_auroc` of each folder's fitted detector on the probe's val and eval frames:
+    `{"goal_detector[<folder>]": {"val": {"mean_auroc", "per_category"}, "eval": {...}, "frames": {...}}}`."""
+    from cnav_sapien.assets import data_root
+
+    cache_dir = Path(cache_dir) if cache_dir is not None else data_root() / "probe"
+    sets = {r: load_or_render_probe_frames(preset, r, frames, cache_dir / f"{preset}_{r}_{frames}.pt", seed=seed)
+            for r in ("val", "eval")}
+    from .backbones import load_backbones
+    from .goal_cues import GoalDetector, load_goal_detector
+
+    results = {}
+    for folder in backbones_dirs:
+        backbones = load_backbones(folder)
+        detector = GoalDetector(backbones.rgb_dim, backbones.depth_dim).load_heads(load_goal_detector(folder))
+        entry: dict = {"frames": {r: len(f["rgb"]) for r, f in sets.items()}}
+        for r, f in sets.items():
+            per_cat = detector_auroc(backbones, detector, f)
+            entry[r] = {"mean_auroc": round(float(np.mean(list(per_cat.values()))), 4), "per_category": per_cat}
+        results[f"goal_detector[{Path(folder).name}]"] = entry
+    return results
+
+
 def probe_backbones(preset: str = "small", *, frames: int = 2800, cache_dir: Path | None = None,
                     clip_checkpoint: Path | None = None, image_sizes: tuple[int, ...] = (128,), seed: int = 0
                     ) -> dict[str, dict]:

@@ -2,6 +2,7 @@
 
     python scripts/probe_backbones.py --json > benchmarks/probe/probe.json
     python scripts/probe_backbones.py --clip-checkpoint /path/open_clip_model.safetensors
+    python scripts/probe_backbones.py --detectors assets/backbones_efficientnet   # fitted goal detectors, as is
 
 Fitted on frames of val houses (train furniture models), scored on frames of eval houses (unseen models);
 see agents/probe.py. Prints one line per backbone (mean AUROC, dimensions), or the whole JSON with --json.
@@ -32,6 +33,9 @@ class Args:
     """EfficientNet input sizes to probe (frames are rendered at 128 px and resized)"""
     seed: int = 0
     """seed of the frames' walks and of the fits"""
+    detectors: tuple[Path, ...] = ()
+    """instead of probing: score the fitted goal detector of each backbones folder, without refitting, on the
+    val frames (train furniture models) and the eval frames (unseen models)"""
     threads: int = 1
     """torch threads"""
     json: bool = False
@@ -41,9 +45,18 @@ class Args:
 def main(args: Args) -> None:
     import torch
 
-    from agents.probe import probe_backbones
+    from agents.probe import probe_backbones, score_detectors
 
     torch.set_num_threads(args.threads)
+    if args.detectors:
+        results = score_detectors(list(args.detectors), args.preset, frames=args.frames, cache_dir=args.cache_dir,
+                                  seed=args.seed)
+        if args.json:
+            print(json.dumps(results, indent=1))
+        for name, r in results.items() if not args.json else ():
+            print(f"{name:48s} AUROC val {r['val']['mean_auroc']:.3f}  eval {r['eval']['mean_auroc']:.3f}  "
+                  f"frames {r['frames']['val']} / {r['frames']['eval']}")
+        return
     results = probe_backbones(args.preset, frames=args.frames, cache_dir=args.cache_dir,
                               clip_checkpoint=args.clip_checkpoint, image_sizes=args.image_sizes, seed=args.seed)
     if args.json:

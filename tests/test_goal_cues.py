@@ -23,9 +23,10 @@ from agents.goal_cues import (
     save_goal_detector,
 )
 from agents.policy import PolicyConfig
+from agents.probe import detector_auroc
 from agents.registry import ARCHS, load_goal_cues, make_policy
 from agents.synthetic import random_batch
-from cnav_sapien.constants import NUM_CATEGORIES
+from cnav_sapien.constants import CATEGORIES, NUM_CATEGORIES
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -108,6 +109,10 @@ def test_fit_learns_a_separable_detector_without_touching_the_backbones():
     red = frames["visible"][:, 0]
     cues_red_goal = detector.cue_vector(rgb, depth, torch.zeros(8, dtype=torch.long))
     assert (cues_red_goal[red, 0] > 0.5).all() and (cues_red_goal[~red, 0] < 0.5).all()
+    # the probe's score of a fitted detector (scripts/probe_backbones.py --detectors): the two categories the
+    # frames show are separated, the others have no positives and are left out
+    auroc = detector_auroc(backbones, detector, coloured_frames(64, seed=3))
+    assert set(auroc) == {CATEGORIES[0], CATEGORIES[1]} and min(auroc.values()) > 0.95, auroc
 
 
 def test_save_load_and_hash_checks(tmp_path):
