@@ -3,8 +3,9 @@
 One run (`write_report(run_dir)`): a header (arch, method, split, preset, seed, ablations, stage order), Avg /
 Last, forgetting, memory, a per-stage table (SR, SPL, SR on new and old categories), the stage x category SR
 matrix and hyper-parameters; every SR / SPL with its 95 % interval (`continual.intervals`). Three plots:
-`sr_spl.png` (SR solid, SPL dashed per stage, as the paper's benchmark figure), `old_new.png` (old vs new
-category SR per stage, as the appendix tables) and `sr_matrix.png` (heat map of the SR matrix).
+`sr_spl.png` (SR solid with its 95 % interval shaded, SPL dashed per stage, as the paper's benchmark
+figure), `old_new.png` (old vs new category SR per stage with 95 % error bars, as the appendix tables) and
+`sr_matrix.png` (heat map of the SR matrix).
 Several runs (`write_comparison_report(run_dirs, out_dir)`): the benchmark table, old / new SR per stage and
 method (means over seeds with intervals over episodes and seeds), one row per run and seed, and one
 `sr_spl.png` panel per (split, arch) with one colour per method; seeds of one method are averaged.
@@ -121,9 +122,25 @@ def _colours(labels: Sequence[str]) -> dict[str, tuple]:
     return {label: palette(i % palette.N) for i, label in enumerate(labels)}
 
 
+def _sr_band(curve: _Curve, bootstrap: Bootstrap) -> tuple[list[float], list[float]] | None:
+    """Per stage the 95 % interval of the curve's SR (over episodes and seeds, as the tables), or None where
+    one cannot be computed."""
+    lows, highs = [], []
+    for k in range(len(curve.stages)):
+        estimate = bootstrap.estimate(curve.runs, stage_statistic(k, "sr"))
+        if estimate.low is None:
+            return None
+        lows.append(estimate.low)
+        highs.append(estimate.high)
+    return lows, highs
+
+
 def plot_sr_spl(runs: Sequence[RunResults], path: str | Path) -> Path:
-    """SR (solid) and SPL (dashed) per stage; one panel per (split, arch), one colour per method."""
+    """SR (solid, its 95 % interval shaded) and SPL (dashed) per stage; one panel per (split, arch), one colour
+    per method. Why the band: one episode moves a stage's SR by several points, so curves that cross inside
+    each other's band are not told apart."""
     panels = _panels(runs)
+    bootstrap = Bootstrap()
     labels = list(dict.fromkeys(c.label for curves in panels.values() for c in curves))
     colours = _colours(labels)
     cols = min(len(panels), 4)
@@ -132,6 +149,9 @@ def plot_sr_spl(runs: Sequence[RunResults], path: str | Path) -> Path:
     axes = fig.subplots(rows, cols, squeeze=False)
     for ax, ((split, arch), curves) in zip(axes.flat, panels.items(), strict=False):
         for curve in curves:
+            band = _sr_band(curve, bootstrap)
+            if band is not None:
+                ax.fill_between(curve.stages, *band, color=colours[curve.label], alpha=0.12, lw=0)
             ax.plot(curve.stages, curve.sr, "-o", color=colours[curve.label], markersize=4)
             ax.plot(curve.stages, curve.spl, "--s", color=colours[curve.label], markersize=3)
         stages = sorted({k for c in curves for k in c.stages})
@@ -143,15 +163,27 @@ def plot_sr_spl(runs: Sequence[RunResults], path: str | Path) -> Path:
     for ax in list(axes.flat)[len(panels):]:
         ax.set_visible(False)
     handles = [Line2D([], [], color=colours[label], lw=2, label=label) for label in labels]
-    handles += [Line2D([], [], color="black", ls="-", label="SR"), Line2D([], [], color="black", ls="--", label="SPL")]
+    handles += [Line2D([], [], color="black", ls="-", label="SR (band: 95 % interval)"),
+                Line2D([], [], color="black", ls="--", label="SPL")]
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 9), frameon=False,
                bbox_to_anchor=(0.5, 0.0))
     fig.tight_layout(rect=(0, 0.1 if rows == 1 else 0.06, 1, 1))
     return _save_png(fig, Path(path))
 
 
+def _error_bars(values: Sequence[float], intervals: Sequence[list[float] | None]) -> np.ndarray:
+    """matplotlib's [2, n] yerr (distances below and above each value) from stored [low, high] intervals; zero
+    where a value has none."""
+    err = np.zeros((2, len(values)))
+    for i, (v, ci) in enumerate(zip(values, intervals, strict=True)):
+        if ci is not None and not np.isnan(v):
+            err[:, i] = (max(0.0, v - ci[0]), max(0.0, ci[1] - v))
+    return err
+
+
 def plot_old_new(run: RunResults, path: str | Path) -> Path:
-    """Bars of SR on old (previously seen) and new categories per stage; no old bar at stage 1."""
+    """Bars of SR on old (previously seen) and new categories per stage, with their stored 95 % intervals as
+    error bars; no old bar at stage 1."""
     stages = list(range(1, len(run.stages) + 1))
     x = np.arange(len(stages))
     width = 0.38
@@ -159,8 +191,11 @@ def plot_old_new(run: RunResults, path: str | Path) -> Path:
     ax = fig.subplots()
     old = [np.nan if s.sr_old is None else s.sr_old for s in run.stages]
     new = [s.sr_new for s in run.stages]
-    bars_old = ax.bar(x - width / 2, old, width, label="old categories", color="tab:blue")
-    bars_new = ax.bar(x + width / 2, new, width, label="new categories", color="tab:orange")
+    err_old = _error_bars(old, [s.sr_old_ci95 for s in run.stages])
+    err_new = _error_bars(new, [s.sr_new_ci95 for s in run.stages])
+    bars_old = ax.bar(x - width / 2, old, width, yerr=err_old, capsize=3, label="old categories", color="tab:blue")
+    bars_new = ax.bar(x + width / 2, new, width, yerr=err_new, capsize=3, label="new categories",
+                      color="tab:orange")
     for bars, values in ((bars_old, old), (bars_new, new)):
         ax.bar_label(bars, labels=["" if np.isnan(v) else f"{v:.1f}" for v in values], fontsize=8, padding=2)
     ax.set_xticks(x, [f"Stage {k}" for k in stages])

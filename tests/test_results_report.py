@@ -175,6 +175,23 @@ def test_write_report(tmp_path):
         _assert_png(run_dir / name)
 
 
+def test_plots_carry_the_intervals():
+    """The SR band of `sr_spl.png` is the tables' interval of each stage and holds the curve (SR needs no
+    per-episode records: successes are counts); error bars are distances to the stored interval's ends, zero
+    where there is none."""
+    from continual.intervals import Bootstrap, stage_statistic
+    from continual.report import _Curve, _error_bars, _sr_band
+
+    run = make_run(per_episode=True)
+    curve = _Curve([run])
+    lows, highs = _sr_band(curve, Bootstrap())
+    assert all(lo <= sr <= hi for lo, sr, hi in zip(lows, curve.sr, highs, strict=True))
+    assert [lows[0], highs[0]] == pytest.approx(Bootstrap().estimate([run], stage_statistic(0, "sr")).ci, abs=0.05)
+    assert _sr_band(_Curve([make_run(per_episode=False)]), Bootstrap()) is not None
+    err = _error_bars([50.0, float("nan"), 30.0], [[40.0, 65.0], None, None])
+    assert err.tolist() == [[10.0, 0.0, 0.0], [15.0, 0.0, 0.0]]
+
+
 def test_comparison_report(tmp_path):
     dirs = []
     for method, scale, ablations in (("finetune", 0.5, ()), ("cnav", 1.0, ()), ("cnav", 0.8, ("no_kd",))):
