@@ -55,8 +55,7 @@ from .evaluation.records import EvalResult, format_outcomes, outcome_counts
 from .evaluation.rollout import check_compatible
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
 from .stage_data import FeatureStageData
-from .training import batch_size as bc_batch_size
-from .training import learning_rate, load_backbones_for, stage_data_config, stage_features
+from .training import bc_batch_size, learning_rate, load_backbones_for, stage_data_config, stage_features
 
 ON_POLICY_ID = 100_000_000
 ROUND_STRIDE = 1_000_000

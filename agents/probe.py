@@ -142,12 +142,11 @@ def detector_auroc(backbones, detector, frames: Mapping[str, torch.Tensor]) -> d
     carries over to unseen models."""
     from sklearn.metrics import roc_auc_score
 
-    logits = []
-    for i in tqdm(range(0, len(frames["rgb"]), 256), desc="detector", disable=len(frames["rgb"]) <= 256):
-        rgb, depth = backbones.encode_frames(frames["rgb"][i:i + 256], frames["depth"][i:i + 256].float())
-        with torch.no_grad():
-            logits.append(detector.logits(rgb, depth)["visible"])
-    scores, labels = torch.cat(logits).numpy(), probe_labels(frames)
+    def visible_logits(rgb, depth):
+        return {"visible": detector.logits(*backbones.encode_frames(rgb, depth))["visible"]}
+
+    scores = encode_all(visible_logits, frames, batch_size=256, desc="detector")["visible"]
+    labels = probe_labels(frames)
     return {name: round(float(roc_auc_score(labels[:, c], scores[:, c])), 4) for c, name in enumerate(CATEGORIES)
             if min(labels[:, c].sum(), (~labels[:, c]).sum()) >= MIN_POSITIVES}
 
@@ -158,12 +157,12 @@ def score_detectors(backbones_dirs: list[Path], preset: str = "small", *, frames
     `{"goal_detector[<folder>]": {"val": {"mean_auroc", "per_category"}, "eval": {...}, "frames": {...}}}`."""
     from cnav_sapien.assets import data_root
 
-    cache_dir = Path(cache_dir) if cache_dir is not None else data_root() / "probe"
-    sets = {r: load_or_render_probe_frames(preset, r, frames, cache_dir / f"{preset}_{r}_{frames}.pt", seed=seed)
-            for r in ("val", "eval")}
     from .backbones import load_backbones
     from .goal_cues import GoalDetector, load_goal_detector
 
+    cache_dir = Path(cache_dir) if cache_dir is not None else data_root() / "probe"
+    sets = {r: load_or_render_probe_frames(preset, r, frames, cache_dir / f"{preset}_{r}_{frames}.pt", seed=seed)
+            for r in ("val", "eval")}
     results = {}
     for folder in backbones_dirs:
         backbones = load_backbones(folder)

@@ -26,6 +26,7 @@ from .stage_data import FeatureStageData
 from .training import (
     StageDataConfig,
     TrainingError,
+    bc_batch_size,
     check_training_options,
     goal_detector_for,
     learning_rate,
@@ -35,7 +36,6 @@ from .training import (
     stage_features,
     train_steps,
 )
-from .training import batch_size as bc_batch_size
 
 FORWARD_STOP_AFTER = 50  # the forward-until-blocked baseline calls stop after this many actions
 

@@ -174,7 +174,7 @@ def train_steps(cfg, epoch_batches: int) -> int:
     return max(1, min(steps, cap) if cap is not None else steps)
 
 
-def batch_size(cfg) -> int:
+def bc_batch_size(cfg) -> int:
     """Trajectories per BC batch: the run's, else the preset's schedule's (the paper's 32 for small)."""
     return cfg.batch_size or training_schedule(cfg.preset).batch_size
 

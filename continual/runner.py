@@ -33,6 +33,7 @@ from agents.registry import check_arch
 from agents.stage_data import FeatureStageData
 from agents.training import (
     TrainingError,
+    bc_batch_size,
     check_training_options,
     goal_detector_for,
     learning_rate,
@@ -42,7 +43,6 @@ from agents.training import (
     stage_features,
     train_steps,
 )
-from agents.training import batch_size as bc_batch_size
 from cnav_sapien.constants import constants_as_dict
 from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
