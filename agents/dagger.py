@@ -48,11 +48,11 @@ from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage, stage_categories
 
 from .bc import load_policy, save_policy, train_bc
-from .config import DataOptions, EvalOptions, TrainOptions
+from .config import DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
 from .evaluation.api import rollout_episodes
 from .evaluation.records import EvalResult, format_outcomes, outcome_counts
-from .evaluation.rollout import check_compatible
+from .evaluation.rollout import check_compatible, check_decoding, check_stop_gate
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
 from .stage_data import FeatureStageData
 from .training import bc_batch_size, learning_rate, load_backbones_for, stage_data_config, stage_features
@@ -162,9 +162,10 @@ class _DaggerCore:
 
 
 @dataclass
-class DaggerConfig(EvalOptions, TrainOptions, DataOptions, _DaggerCore):
+class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _DaggerCore):
     """One DAgger run on one stage, starting from a behaviour-cloned checkpoint (`scripts/dagger.py`).
-    `backbones` must be the folder the checkpoint was trained on."""
+    `backbones` must be the folder the checkpoint was trained on. The decoding options apply to each round's
+    evaluation only (collection rolls the policy out greedily, as DAgger's labels are for its own argmax)."""
 
     epochs: int = 5
     """epochs over demonstrations + all labelled states, per round, from the previous round's weights"""
@@ -199,6 +200,7 @@ def _check(cfg: DaggerConfig) -> None:
     if cfg.eval_house_range not in ("val", "eval"):
         raise DaggerError(f"eval_house_range must be 'val' or 'eval' (got {cfg.eval_house_range!r})")
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
+    check_decoding(**cfg.decoding_kwargs())
 
 
 def _prepare_dir(cfg: DaggerConfig) -> Path:
@@ -209,6 +211,7 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
             stored = json.loads(config_path.read_text())
         except json.JSONDecodeError:
             raise DaggerError(f"{config_path} is corrupt; choose another --out") from None
+        stored = {**DecodingOptions().decoding_kwargs(), **stored}  # folders from before the decoding options
         ident = cfg.identity()
         if {k: stored.get(k) for k in ident} != ident:  # a folder written before `rounds` left the identity has it
             diff = next(k for k in ident if stored.get(k) != ident[k])
@@ -227,6 +230,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     _check(cfg)
     preset = get_preset(cfg.preset)
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
+    check_stop_gate(policy, cfg.stop_gate)
     out = _prepare_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = stage_data_config(cfg, arch=policy.arch)
@@ -243,7 +247,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
                        workers=cfg.eval_workers, max_steps=eval_max_steps, seed=cfg.seed, library=cfg.library,
                        episodes_limit=cfg.eval_episodes_per_category, progress=progress,
-                       house_range=cfg.eval_house_range)
+                       house_range=cfg.eval_house_range, **cfg.decoding_kwargs())
     rounds, caches = [], []
     for r in range(1, cfg.rounds + 1):
         round_dir = out / f"round_{r}"

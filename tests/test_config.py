@@ -84,9 +84,9 @@ def test_every_field_is_a_flag_of_its_script(script):
 def test_the_three_configurations_share_the_groups():
     for config in CONFIGS.values():
         assert issubclass(config, DataOptions) and issubclass(config, TrainOptions)
-        assert issubclass(config, EvalOptions)
+        assert issubclass(config, EvalOptions) and issubclass(config, DecodingOptions)
     for config in (RunConfig, SingleStageConfig):
-        assert issubclass(config, BcOptions) and issubclass(config, DecodingOptions)
+        assert issubclass(config, BcOptions)
     shared = {f.name for f in fields(DataOptions)} | {f.name for f in fields(TrainOptions)}
     for config in CONFIGS.values():  # declared once: no configuration re-declares a group's field ...
         own = set(config.__dict__.get("__annotations__", {}))

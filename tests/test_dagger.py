@@ -180,7 +180,7 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     save_policy(tmp_path / "start.pt", start)
     cfg = DaggerConfig(checkpoint=str(tmp_path / "start.pt"), preset="tiny", library="procedural",
                        backbones=str(tmp_path / "backbones"), demo_noise=0.0, episodes_per_category=1,
-                       max_steps=15, epochs=1, batch_size=4, eval_episodes_per_category=1,
+                       max_steps=15, epochs=1, batch_size=4, eval_episodes_per_category=1, decoding="sample",
                        out=str(tmp_path / "run"))
     summary = run_dagger(cfg, progress=False)
     (row,) = summary["rounds"]
@@ -188,6 +188,7 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     assert row["train_trajectories"] == demo_trajectories + 3
     assert row["collection"]["episodes"] == 3 and 3 <= row["collection"]["steps"] <= 45
     assert row["evaluation"]["house_range"] == "val" and len(row["evaluation"]["episodes"]) == 3
+    assert row["evaluation"]["decoding"] == "sample"  # the round's evaluation decodes as asked
     trained = load_policy(tmp_path / "run" / "round_1" / "policy.pt")
     assert any(not torch.equal(a, b) for a, b in zip(trained.state_dict().values(), start.state_dict().values(),
                                                         strict=True))
@@ -203,3 +204,15 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 2})) == tmp_path / "run"
     with pytest.raises(DaggerError, match="beta"):
         run_dagger(DaggerConfig(**{**cfg.__dict__, "beta": 0.5}), progress=False)
+    # another decoding is another run (its rounds' evaluations would not compare) ...
+    with pytest.raises(DaggerError, match="decoding"):
+        _prepare_dir(DaggerConfig(**{**cfg.__dict__, "decoding": "greedy"}))
+    # ... except a folder written before the decoding options existed: it was evaluated greedily
+    stored = json.loads(config_path.read_text())
+    config_path.write_text(json.dumps({k: v for k, v in stored.items() if k not in cfg.decoding_kwargs()}))
+    assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "decoding": "greedy"})) == tmp_path / "run"
+    # bad decoding options are one line before any work: a stop gate needs the goal detector of goal cues
+    for bad, message in (({"decoding": "beam"}, "decoding must be"), ({"stop_gate": 0.3}, "needs a policy with goal")):
+        with pytest.raises(ValueError, match=message):
+            run_dagger(DaggerConfig(**{**cfg.__dict__, **bad, "out": str(tmp_path / "other")}), progress=False)
+    assert not (tmp_path / "other").exists()
