@@ -50,7 +50,7 @@ from cnav_sapien.splits import check_split, check_stage, stage_categories
 from .bc import load_policy, save_policy, train_bc
 from .config import DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
-from .evaluation.api import rollout_episodes
+from .evaluation.api import Rollout, rollout_episodes
 from .evaluation.records import EvalResult, format_outcomes, outcome_counts
 from .evaluation.rollout import check_compatible, check_decoding, check_stop_gate
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
@@ -136,9 +136,10 @@ def on_policy_stats(records, trajectories: Sequence[TensorDict]) -> dict:
 def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: str, preset: str,
                       labels: OnPolicyLabels, expert: str, max_steps: int, workers: int = 1, seed: int = 0,
                       library: str | None = None, image_size: int | None = None, batch_envs: int = 4,
-                      progress: bool = True, desc: str = "dagger") -> tuple[list, list[TensorDict], float]:
+                      progress: bool = True, desc: str = "dagger") -> Rollout:
     """Roll `policy` out (greedy) on train-house `episodes`, recording every step's inputs with the expert's
-    label: (episode records, trajectories in episode order, seconds). Same rollout code as evaluation."""
+    label (a `Rollout`: episode records, trajectories in episode order, seconds, timing). Same rollout code as
+    evaluation."""
     check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
     return rollout_episodes(policy, backbones, episodes, split=split, preset=preset, workers=workers,
                             max_steps=max_steps, seed=seed, library=library, progress=progress,
@@ -260,7 +261,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
         if (cache_dir / "index.json").exists():  # collected before an interruption during training
             stats = json.loads((round_dir / "collection.json").read_text())
         else:
-            records, trajectories, seconds = collect_on_policy(
+            records, trajectories, seconds, _ = collect_on_policy(
                 policy, backbones, episodes, split=cfg.split, preset=cfg.preset, labels=labels,
                 expert=cfg.demo_expert, max_steps=max_steps, workers=cfg.collect_workers, seed=cfg.seed + r,
                 library=cfg.library, progress=progress, desc=f"dagger round {r}: collect")

@@ -42,6 +42,7 @@ from continual.benchmark_table import (
 )
 from continual.intervals import Bootstrap, MissingEpisodes, format_ci, stage_statistic
 from continual.results import ResultsError, RunResults, load_results
+from continual.timing import format_breakdown, run_breakdown
 
 REPORT_FILE = "report.md"
 COMPARISON_FILE = "comparison.md"
@@ -289,6 +290,9 @@ def report_markdown(run: RunResults) -> str:
                                       for c, v in zip(matrix.categories, row, strict=True)]]
                      for k, (s, row) in enumerate(zip(run.stages, matrix.sr, strict=True), start=1)])
     lines += ["", f"![SR per stage and category]({SR_MATRIX_PNG})", ""]
+    breakdown = run_breakdown([s.extra.get("timing_s") for s in run.stages])
+    if breakdown is not None:
+        lines += ["## Where the time went", "", *format_breakdown(breakdown), ""]
     if run.hyperparameters:
         lines += ["## Hyper-parameters", "",
                   *_table(["name", "value"], [[k, f"`{json.dumps(v, default=str)}`"]

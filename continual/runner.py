@@ -59,6 +59,7 @@ from .strategies import (
     parse_ablations,
     resolve_method,
 )
+from .timing import stage_timing
 
 
 class RunError(TrainingError):
@@ -229,7 +230,9 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     for k, stage in enumerate(cfg.stage_order):
         new = list(stage_categories(cfg.split, stage))
         seen += new
+        t_data = time.perf_counter()
         data = stage_features(cfg, stage, backbones)
+        data_seconds = time.perf_counter() - t_data
         data.previous = list(stages_data)
         stages_data.append(data)
         stage_dir = run_dir / f"stage_{k + 1}"
@@ -274,6 +277,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")
         result["train_terms"] = final_loss_terms(log["history"])
+        result["timing_s"] = stage_timing(data_seconds, train_seconds, evaluation)
         save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), done, backbone_id(backbones))
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")

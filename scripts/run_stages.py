@@ -18,9 +18,13 @@ from continual.runner import RunConfig
 def main(cfg: RunConfig) -> None:
     from continual.runner import run_stages
     from continual.tables import format_results_table
+    from continual.timing import format_breakdown, run_breakdown
 
     results = run_stages(cfg)
     print(format_results_table(results))
+    breakdown = run_breakdown([stage.get("timing_s") for stage in results["stages"]])
+    if breakdown is not None:  # where the run's time went (also in its report.md)
+        print("\n".join(["", *format_breakdown(breakdown)]))
 
 
 if __name__ == "__main__":

@@ -111,7 +111,7 @@ def test_expert_led_collection_reproduces_the_demonstration(backbones, tiny_demo
         policy, labels = make_policy("bev", TINY_POLICY), OnPolicyLabels(beta=1.0)
     else:
         policy, labels = AlwaysStop(), OnPolicyLabels(beta=0.0)
-    records, trajectories, _ = collect_on_policy(policy, backbones, played, split="hm3d", preset="tiny",
+    records, trajectories, *_ = collect_on_policy(policy, backbones, played, split="hm3d", preset="tiny",
                                                  labels=labels, expert="shortest", max_steps=100,
                                                  library="procedural", progress=False)
     assert all(r.success for r in records)
@@ -139,7 +139,7 @@ def test_expert_led_collection_reproduces_the_demonstration(backbones, tiny_demo
 def test_without_the_override_a_false_stop_ends_the_episode(backbones, tiny_demo_root, monkeypatch):
     monkeypatch.setenv("CNAV_DATA", str(tiny_demo_root))
     episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[:2]
-    records, trajectories, _ = collect_on_policy(
+    records, trajectories, *_ = collect_on_policy(
         AlwaysStop(), backbones, episodes, split="hm3d", preset="tiny",
         labels=OnPolicyLabels(continue_on_false_stop=False), expert="shortest", max_steps=100,
         library="procedural", progress=False)
@@ -158,7 +158,10 @@ def test_worker_processes_return_the_same_trajectories(backbones):
     runs = [collect_on_policy(policy, backbones, episodes, split="hm3d", preset="tiny", labels=OnPolicyLabels(),
                               expert="shortest", max_steps=6, workers=w, library="procedural", progress=False)
             for w in (1, 2)]
-    (records_1, trajectories_1, _), (records_2, trajectories_2, _) = runs
+    (records_1, trajectories_1, *_), (records_2, trajectories_2, *_) = runs
+    for run in runs:  # each worker's time per phase comes back and adds up to its steps
+        assert run.timing["steps"] == sum(r.steps for r in run.records) == 5 * 6
+        assert run.timing["total"] > 0 and all(run.timing[k] >= 0 for k in ("reset", "encode", "policy", "env_step"))
     assert [r.to_json() for r in records_1] == [r.to_json() for r in records_2]
     assert [t.shape[0] for t in trajectories_1] == [r.steps for r in records_1]
     for a, b in zip(trajectories_1, trajectories_2, strict=True):

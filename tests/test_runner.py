@@ -43,6 +43,13 @@ def test_tiny_run_writes_valid_results(finished_run):
     terms = [s["train_terms"] for s in results["stages"]]  # what each stage's objective was made of
     assert "bc_loss" in terms[0] and "fr_loss" not in terms[0] and {"kd_loss", "fr_loss"} <= set(terms[1])
     assert terms[1]["loss"] >= terms[1]["bc_loss"]
+    # where each stage's time went: data, training, evaluation (its workers' phases add up to its steps)
+    for k, stage in enumerate(results["stages"], start=1):
+        timing = stage["timing_s"]
+        assert timing["eval_s"] > 0 and timing["train_s"] > 0 and timing["data_s"] >= 0
+        played = json.loads((run_dir / f"stage_{k}" / "evaluation.json").read_text())["episodes"]
+        assert timing["eval_phases_s"]["steps"] == sum(e["steps"] for e in played) > 0
+    assert "## Where the time went" in (run_dir / "report.md").read_text()
 
 
 def test_final_loss_terms_average_the_tail_of_the_log():

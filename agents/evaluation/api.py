@@ -10,7 +10,7 @@ import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from tensordict import TensorDict
 
@@ -21,6 +21,19 @@ from .episodes import EVAL_HOUSE_RANGES, episode_seed, eval_episodes, resolve_st
 from .records import EpisodeRecord, EvalResult, EvaluationError, aggregate, save_result
 from .rollout import RolloutPolicy, StepLabels, check_compatible, check_decoding, check_stop_gate, policy_name, run_here
 from .workers import backbones_spec, policy_spec, run_workers
+
+
+class Rollout(NamedTuple):
+    """What `rollout_episodes` returns."""
+
+    records: list[EpisodeRecord]
+    """one per episode, in episode order"""
+    trajectories: list[TensorDict]
+    """the recorded steps per episode, in episode order, when `labels` is given (else [])"""
+    seconds: float
+    """wall seconds"""
+    timing: dict[str, float]
+    """worker-seconds per phase (`rollout.TIMING_PHASES`, "other", "total", and "steps"), summed over workers"""
 
 
 def evaluate_policy(
@@ -71,7 +84,7 @@ def evaluate_policy(
     check_stop_gate(policy, stop_gate)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
-    records, _, seconds = rollout_episodes(
+    records, _, seconds, timing = rollout_episodes(
         policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
         video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
         batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
@@ -85,7 +98,8 @@ def evaluate_policy(
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
         house_range=house_range, decoding=decoding, temperature=float(temperature),
-        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate))
+        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate),
+        timing_s={k: round(v, 2) for k, v in timing.items()})
 
 
 def rollout_episodes(
@@ -95,9 +109,9 @@ def rollout_episodes(
     image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
     temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0,
     labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
-) -> tuple[list[EpisodeRecord], list[TensorDict], float]:
-    """Play `episodes` (of `house_range` houses) with `policy`: (records in episode order, the recorded
-    trajectories in the same order when `labels` is given (else []), wall seconds). `evaluate_policy` and
+) -> Rollout:
+    """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
+    `labels` is given, the wall seconds and where the workers' time went (`Rollout`). `evaluate_policy` and
     the on-policy collection of `agents.dagger` both go through here, so they roll out identically."""
     from tqdm import tqdm
 
@@ -118,11 +132,11 @@ def rollout_episodes(
     was_training = getattr(policy, "training", False)
     try:
         if workers == 1:
-            records, trajectories = run_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar)
+            records, trajectories, timing = run_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar)
         else:
             task = {"policy": policy_spec(policy), "backbones": backbones_spec(backbones), "runner": runner_kwargs,
                     "episodes": episodes, "seeds": seeds}
-            records, trajectories = run_workers(workers, groups, task, bar)
+            records, trajectories, timing = run_workers(workers, groups, task, bar)
     finally:
         bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
@@ -130,7 +144,7 @@ def rollout_episodes(
             policy.train()
     seconds = time.perf_counter() - start
     ordered = [trajectories[i] for i in range(len(episodes))] if labels is not None else []
-    return [records[i] for i in range(len(episodes))], ordered, seconds
+    return Rollout([records[i] for i in range(len(episodes))], ordered, seconds, timing)
 
 
 def run_evaluation(*, checkpoint: str | Path | None = None, baseline: str | None = None, arch: str | None = None,

@@ -78,6 +78,9 @@ class EvalResult:
     temperature: float = 1.0
     stop_threshold: float = 0.0
     stop_gate: float = 0.0
+    timing_s: dict[str, float] = field(default_factory=dict)
+    """where the evaluation's time went: worker-seconds per phase (`rollout.TIMING_PHASES`, "other" (Python
+    between them), "total") and "steps"; empty in results written before it was recorded"""
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)

@@ -324,8 +324,16 @@ def run_groups(runner: EpisodeRunner, groups: Sequence[Sequence[int]], episodes:
             emit(i, record, trajectory)
 
 
+def add_timing(total: dict[str, float], part: Mapping[str, float]) -> dict[str, float]:
+    """Sum `EpisodeRunner.timing` dicts (one per worker) into `total`; returns it. Worker-seconds: with N
+    workers the phases add up to about N times the wall time."""
+    for key, value in part.items():
+        total[key] = total.get(key, 0.0) + float(value)
+    return total
+
+
 def run_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar
-                   ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict]]:
+             ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict], dict[str, float]]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the kernels the workers use, so that workers=1 and workers=N agree
     if hasattr(policy, "eval"):
@@ -345,4 +353,4 @@ def run_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar
     finally:
         runner.close()
         torch.set_num_threads(threads)
-    return records, trajectories
+    return records, trajectories, dict(runner.timing)

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from .records import EpisodeRecord
-from .rollout import EpisodeRunner, RolloutPolicy, run_groups
+from .rollout import EpisodeRunner, RolloutPolicy, add_timing, run_groups
 
 
 def policy_spec(policy: RolloutPolicy) -> dict[str, Any]:
@@ -81,7 +81,7 @@ def _worker(rank: int, task: dict[str, Any], results) -> None:
         run_groups(runner, task["groups"], task["episodes"], task["seeds"],
                     lambda i, record, traj: results.put(("episode", rank, i, (record.to_json(), None if traj is None
                                                          else {k: v.numpy() for k, v in traj.items()}))))
-        results.put(("done", rank, None, None))
+        results.put(("done", rank, None, dict(runner.timing)))
     except BaseException as e:  # noqa: BLE001 - reported to the parent, which raises
         results.put(("error", rank, None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
     finally:
@@ -95,7 +95,9 @@ def partition(n_groups: int, workers: int) -> list[range]:
 
 
 def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
-                 ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict]]:
+                ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict], dict[str, float]]:
+    """Play `groups` on `workers` spawned processes: records and trajectories by episode index, and the
+    workers' `EpisodeRunner.timing` summed (worker-seconds)."""
     import torch.multiprocessing as mp
 
     ctx = mp.get_context("spawn")
@@ -109,6 +111,7 @@ def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
         procs.append(p)
     records: dict[int, EpisodeRecord] = {}
     trajectories: dict[int, TensorDict] = {}
+    timing: dict[str, float] = {}
     done: set[int] = set()
     try:
         while len(done) < len(procs):
@@ -129,6 +132,7 @@ def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
                 bar.update(1)
             elif kind == "done":
                 done.add(rank)
+                add_timing(timing, payload)
             else:
                 raise RuntimeError(f"evaluation worker {rank} failed: {payload}")
     finally:
@@ -136,4 +140,4 @@ def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
-    return records, trajectories
+    return records, trajectories, timing
