@@ -35,10 +35,24 @@ def outcomes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     return {k: counts[k] for k in ("success", "false_stop", "timeout")}
 
 
+def evaluation_and_training(data: Mapping[str, Any], train: Mapping[str, Any] | None = None
+                            ) -> tuple[Mapping[str, Any], Mapping[str, Any] | None]:
+    """The evaluation and the training facts in a file `scripts/record_stage1.py` is given: an
+    `evaluate_policy.py --out` (training facts from `train`, when given), a `train_policy.py` summary.json (its
+    policy's result and its own training facts) or a DAgger round's `round_<r>/result.json` (the round's
+    evaluation and training)."""
+    if "results" in data:
+        return data["results"][data["arch"]], train if train is not None else data
+    if "round" in data and "evaluation" in data:
+        return data["evaluation"], train if train is not None else data
+    return data, train
+
+
 def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, seed: int, house_range: str,
                    train: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The record of one evaluation (`EvalResult.to_json()`), with the training facts of `train` (a
-    `train_policy.py` summary.json: steps, seconds, final BC loss, frames) when given."""
+    `train_policy.py` summary.json or a DAgger round's result.json: steps, seconds, final BC loss, frames) when
+    given."""
     episodes = evaluation["episodes"]
     n = len(episodes)
     counts = outcomes(episodes)
@@ -58,7 +72,7 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
         final = train.get("train_final", {})
         summary["train"] = {"steps": train.get("train_steps"), "seconds": train.get("train_seconds"),
                             "final_bc_loss": final.get("bc_loss"), "frames": train.get("train_frames"),
-                            "trajectories": train.get("trajectories"),
+                            "trajectories": train.get("trajectories", train.get("train_trajectories")),
                             "policy_overrides": train.get("policy_overrides")}
     summary.update(extra or {})
     return summary

@@ -24,7 +24,8 @@ from cnav_sapien.cli import run_cli
 @dataclass
 class Args:
     evaluation: Path
-    """evaluation JSON: evaluate_policy.py --out, or a train_policy.py summary.json (its policy's result)"""
+    """evaluation JSON: evaluate_policy.py --out, a train_policy.py summary.json (its policy's result) or a
+    DAgger round's round_<r>/result.json (its evaluation)"""
     arch: str
     """the policy's arch"""
     setting: str
@@ -38,18 +39,15 @@ class Args:
     out: Path
     """record folder"""
     train_summary: Path | None = None
-    """train_policy.py's summary.json (train steps, seconds, final BC loss)"""
+    """training facts (train steps, seconds, final BC loss): train_policy.py's summary.json or a DAgger round's
+    result.json (None: those in --evaluation, if any)"""
 
 
 def main(args: Args) -> None:
-    from continual.stage1_records import stage1_summary, write_stage1_record
+    from continual.stage1_records import evaluation_and_training, stage1_summary, write_stage1_record
 
-    evaluation = json.loads(args.evaluation.read_text())
-    if "results" in evaluation:  # a train_policy.py summary: its policy's evaluation
-        train = evaluation if args.train_summary is None else json.loads(args.train_summary.read_text())
-        evaluation = evaluation["results"][evaluation["arch"]]
-    else:
-        train = json.loads(args.train_summary.read_text()) if args.train_summary else None
+    given_train = json.loads(args.train_summary.read_text()) if args.train_summary else None
+    evaluation, train = evaluation_and_training(json.loads(args.evaluation.read_text()), given_train)
     summary = stage1_summary(evaluation, arch=args.arch, setting=args.setting, seed=args.seed,
                              house_range=args.house_range, train=train)
     write_stage1_record(args.out, summary, evaluation, args.command)

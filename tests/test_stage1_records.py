@@ -8,7 +8,14 @@ import math
 import pytest
 
 from continual.intervals import wilson_interval
-from continual.stage1_records import REQUIRED, outcomes, read_stage1_records, stage1_summary, write_stage1_record
+from continual.stage1_records import (
+    REQUIRED,
+    evaluation_and_training,
+    outcomes,
+    read_stage1_records,
+    stage1_summary,
+    write_stage1_record,
+)
 
 
 def _closed_form_wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -58,6 +65,20 @@ def test_outcomes_and_summary_and_files(tmp_path):
     assert read["record"] == "r1" and read["sr"] == 37.5
     with pytest.raises(ValueError, match="lacks sr_ci95"):
         write_stage1_record(tmp_path / "r2", {k: 0 for k in REQUIRED if k != "sr_ci95"}, ev, "x")
+
+
+def test_the_evaluation_and_training_of_each_kind_of_file():
+    ev = _evaluation()
+    train = {"train_steps": 40, "train_final": {"bc_loss": 0.5}}
+    assert evaluation_and_training(ev) == (ev, None)  # evaluate_policy.py --out, no training facts
+    assert evaluation_and_training(ev, train) == (ev, train)
+    single = {"arch": "bev", "results": {"bev": ev}, **train}  # train_policy.py's summary.json
+    assert evaluation_and_training(single) == (ev, single)
+    dagger_round = {"round": 2, "evaluation": ev, "train_trajectories": 9, **train}  # round_<r>/result.json
+    got_ev, got_train = evaluation_and_training(dagger_round)
+    assert got_ev is ev and got_train is dagger_round
+    summary = stage1_summary(got_ev, arch="bev", setting="x", seed=0, house_range="val", train=got_train)
+    assert summary["train"]["trajectories"] == 9 and summary["train"]["final_bc_loss"] == 0.5
 
 
 def test_readme_stage1_table_is_the_generated_one():
