@@ -21,10 +21,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from agents.evaluation.rollout import TIMING_PHASES
+
 STAGE_PHASES = ("data", "train", "eval")
-EVAL_PHASES = ("reset", "encode", "bev_map", "policy", "env_step", "pictures", "other")
-"""as `agents.evaluation.rollout.TIMING_PHASES` + "other" (kept literal here: continual reads results files
-and must not import the simulator to do so; a test checks they agree)"""
+EVAL_PHASES = (*TIMING_PHASES, "other")
+"""the parts of an evaluation: the rollout's phases and "other" (Python between them)"""
 
 
 def stage_timing(data_seconds: float, train_seconds: float, evaluation) -> dict[str, Any]:
