@@ -202,40 +202,35 @@ def format_minutes(minutes: float | None) -> str:
     return f"about {minutes:.0f} min" if minutes < 120 else f"about {minutes / 60:.0f} h"
 
 
-def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
-                  seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
-                  base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
-                  ray_address: str | None = None, ray_cpus: int | None = None,
-                  cpus_per_run: float | None = None, max_minutes: float | None = None) -> Path:
-    """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
-    comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
-    or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
-    `parse_method`); worker processes and Ray tasks import the strategies registered here at run time;
-    `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
-    skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
-    first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
-    `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
-    `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written.
-    `max_minutes`: refuse (`GridError`, before anything runs) a grid whose `estimate_minutes` is longer or
-    unknown (None: no limit)."""
-    from .report import write_comparison_report
-    from .strategies import StrategyError, worker_import_paths
+def first_stage_checkpoint(template: str, *, arch: str, seed: int) -> str:
+    """The stage-1 checkpoint of one run of a grid: `template` with `{arch}` and `{seed}` filled (a grid of
+    several seeds needs one checkpoint per seed, e.g. `.../bev_..._s{seed}_eval/policy.pt`); one line for any
+    other placeholder."""
+    try:
+        return template.format(arch=arch, seed=seed)
+    except (KeyError, IndexError, ValueError) as e:
+        raise GridError(f"first_stage_policy {template!r}: only {{arch}} and {{seed}} can be filled in ({e})") from None
 
-    use_ray = ray or ray_address is not None
-    if workers < 1:
-        raise GridError(f"workers must be >= 1 (got {workers})")
-    if use_ray and workers > 1:
-        raise GridError("give --workers or --ray, not both (Ray schedules the runs on its CPUs)")
-    if use_ray:
-        import_ray()  # the one-line error before any work
+
+def grid_configs(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
+                 seeds: list[int] | None = None, out: str = "runs", base: RunConfig | None = None,
+                 first_stage_policy: str | None = None) -> list[RunConfig]:
+    """The validated `RunConfig` of every (arch, method, seed) of a grid, in that order; `base` supplies the
+    rest. rnn + lora is skipped with a note (the paper reports none), any other bad entry raises.
+    `first_stage_policy`: a checkpoint template (`first_stage_checkpoint`) that stands in for stage 1 of every
+    run (`RunConfig.first_stage_policy`)."""
+    from .strategies import StrategyError
+
     base = base or RunConfig()
     configs = []
     for arch in archs:
         for entry in methods:
             method, ablations = parse_method(entry)
             for seed in seeds or [0]:
+                start = first_stage_checkpoint(first_stage_policy, arch=arch, seed=seed) if first_stage_policy \
+                    else base.first_stage_policy
                 cfg = replace(base, arch=arch, method=method, split=split, preset=preset, seed=seed, out=out,
-                              ablations=ablations)
+                              ablations=ablations, first_stage_policy=start)
                 try:
                     validate(cfg)
                 except StrategyError as e:
@@ -244,6 +239,40 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                     print(f"skip {arch} + {entry}: {e}")
                     continue
                 configs.append(cfg)
+    return configs
+
+
+def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
+                  seeds: list[int] | None = None, workers: int = 1, out: str = "runs",
+                  base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
+                  ray_address: str | None = None, ray_cpus: int | None = None,
+                  cpus_per_run: float | None = None, max_minutes: float | None = None,
+                  first_stage_policy: str | None = None) -> Path:
+    """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
+    comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
+    or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
+    `parse_method`); worker processes and Ray tasks import the strategies registered here at run time;
+    `base` supplies everything else (epochs, eval episodes, backbones ...). Invalid pairs (rnn + lora) are
+    skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
+    first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
+    `first_stage_policy`: every run starts from a given stage-1 checkpoint (`{arch}` / `{seed}` filled in, see
+    `first_stage_checkpoint`); with `share_first_stage` only the first entry per (arch, seed) evaluates it.
+    `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
+    `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written.
+    `max_minutes`: refuse (`GridError`, before anything runs) a grid whose `estimate_minutes` is longer or
+    unknown (None: no limit)."""
+    from .report import write_comparison_report
+    from .strategies import worker_import_paths
+
+    use_ray = ray or ray_address is not None
+    if workers < 1:
+        raise GridError(f"workers must be >= 1 (got {workers})")
+    if use_ray and workers > 1:
+        raise GridError("give --workers or --ray, not both (Ray schedules the runs on its CPUs)")
+    if use_ray:
+        import_ray()  # the one-line error before any work
+    configs = grid_configs(archs, methods, split=split, preset=preset, seeds=seeds, out=out, base=base,
+                           first_stage_policy=first_stage_policy)
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
     if max_minutes is not None:

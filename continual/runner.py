@@ -98,7 +98,9 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
     first_stage_policy: str | None = None
     """a policy checkpoint (e.g. a DAgger round's policy.pt) that stands in for stage 1: evaluated, the
     method's stage-1 hooks run on it, no training; it must match the run's arch, policy options (e.g.
-    --goal-cues) and backbones; its sha256 is part of the run's identity, its name gets the suffix __s1policy"""
+    --goal-cues) and backbones; its sha256 is part of the run's identity, its name gets the suffix __s1policy.
+    With first_stage_from as well, stage 1 (the same checkpoint, already evaluated) is taken from that run,
+    which must have started from a checkpoint with the same content"""
 
     def name(self) -> str:
         if self.run_name:
@@ -149,8 +151,6 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise RunError(f"batch_size must be >= 1 (got {cfg.batch_size})")
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch)  # validates method / arch pairing
     if cfg.first_stage_policy:
-        if cfg.first_stage_from:
-            raise RunError("give first_stage_from or first_stage_policy, not both")
         if not Path(cfg.first_stage_policy).is_file():
             raise RunError(f"first_stage_policy {cfg.first_stage_policy}: no such checkpoint file")
         if not strategy.first_stage_is_plain_bc():
@@ -330,7 +330,9 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     buffer or replay's memory with this run's options). Refused (one line) when the source belongs to another
     configuration (anything but method and ablations), used other backbones, has no finished first stage, or
     when either strategy's first stage is not plain BC. Later stages start from a fresh process RNG, as after
-    any resume. `done.json` records the source."""
+    any resume. `done.json` records the source. A run with a `first_stage_policy` adopts only from a run that
+    started from a checkpoint of the same content (its sha256 is in both identities), so a grid evaluates a
+    given stage-1 checkpoint once per seed."""
     config_path = source / "config.json"
     done_path = source / "stage_1" / "done.json"
     if not config_path.exists() or not done_path.exists():

@@ -46,6 +46,10 @@ class Grid:
     """runs in parallel processes (without --ray)"""
     share_first_stage: bool = False
     """train stage 1 once per arch and seed (plain BC for every method) and let the other methods adopt it"""
+    first_stage_policy: str | None = None
+    """a stage-1 checkpoint every run starts from instead of training stage 1 (run_stages.py's
+    --first-stage-policy); {seed} and {arch} are filled in per run, e.g.
+    benchmarks/stage1/<name>_s{seed}_eval/policy.pt; with --share-first-stage it is evaluated once per seed"""
     ray: bool = False
     """run the grid as Ray tasks on a local Ray started on this machine (needs pip install 'cnav-sapien[ray]')"""
     ray_address: str | None = None
@@ -73,7 +77,8 @@ def main(opts: Options) -> None:
                                 seeds=list(opts.seeds), workers=opts.workers, out=opts.out, base=base,
                                 share_first_stage=opts.share_first_stage, ray=opts.ray,
                                 ray_address=opts.ray_address, ray_cpus=opts.ray_cpus,
-                                cpus_per_run=opts.cpus_per_run, max_minutes=None if opts.yes else opts.max_minutes)
+                                cpus_per_run=opts.cpus_per_run, max_minutes=None if opts.yes else opts.max_minutes,
+                                first_stage_policy=opts.first_stage_policy)
     except GridFailures as e:
         if e.out_dir is not None:
             print((e.out_dir / "benchmark.md").read_text())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -178,6 +179,36 @@ def test_benchmark_shares_the_first_stage_per_arch_and_seed(tmp_path):
         str(tmp_path / "runs" / "bev__finetune__hm3d__tiny__1")}
 
 
+def test_grid_fills_a_stage_1_checkpoint_per_seed_and_shares_its_evaluation(tmp_path):
+    """`first_stage_policy` of a grid is a template: each run gets its seed's (and arch's) checkpoint; with
+    share_first_stage the others adopt the first method's stage 1 and keep the checkpoint in their identity;
+    a missing checkpoint or an unknown placeholder is one line before anything runs."""
+    from continual.benchmark import GridError, _share_first_stages, grid_configs
+
+    for seed in (0, 1):
+        (tmp_path / f"s{seed}.pt").write_bytes(f"checkpoint of seed {seed}".encode())
+    base = _cfg(tmp_path)
+    configs = grid_configs(["bev"], ["finetune", "replay"], preset="tiny", seeds=[0, 1], out=base.out, base=base,
+                           first_stage_policy=str(tmp_path / "s{seed}.pt"))
+    assert [(c.method, c.seed, Path(c.first_stage_policy).name) for c in configs] == [
+        ("finetune", 0, "s0.pt"), ("finetune", 1, "s1.pt"), ("replay", 0, "s0.pt"), ("replay", 1, "s1.pt")]
+    assert configs[0].identity()["first_stage_policy_sha256"] != configs[1].identity()["first_stage_policy_sha256"]
+    sources, adopters = _share_first_stages(configs)
+    assert [c.method for c in sources] == ["finetune", "finetune"]
+    for adopter in adopters:  # adopts its seed's finetune run, which started from the same checkpoint
+        assert adopter.first_stage_from == str(Path(base.out) / f"bev__finetune__hm3d__tiny__{adopter.seed}__s1policy")
+        assert adopter.first_stage_policy == str(tmp_path / f"s{adopter.seed}.pt")
+        validate(adopter)  # both together are one run's stage 1, taken from the other
+    plain = grid_configs(["bev"], ["finetune"], preset="tiny", seeds=[0], out=base.out, base=base)
+    assert plain[0].first_stage_policy is None and not plain[0].name().endswith("__s1policy")
+    with pytest.raises(RunError, match="no such checkpoint file"):
+        grid_configs(["bev"], ["finetune"], preset="tiny", seeds=[2], base=base,
+                     first_stage_policy=str(tmp_path / "s{seed}.pt"))
+    with pytest.raises(GridError, match=r"only \{arch\} and \{seed\}"):
+        grid_configs(["bev"], ["finetune"], preset="tiny", seeds=[0], base=base,
+                     first_stage_policy=str(tmp_path / "s{round}.pt"))
+
+
 def test_benchmark_refuses_a_bad_entry_before_running(tmp_path):
     from continual.benchmark import run_benchmark
 
@@ -240,7 +271,8 @@ def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
 def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     """`first_stage_policy`: stage 1 is the checkpoint itself (no training; evaluated like a trained stage, so
     the same policy gets the same stage-1 result), later stages train from it; the path is identity; a
-    checkpoint of another policy config or arch, or together with first_stage_from, is refused in one line."""
+    checkpoint of another policy config or arch is refused in one line; another method with the same checkpoint
+    adopts this run's stage 1, a run with another checkpoint or none may not."""
     from agents.bc import load_policy
 
     cfg, _, results = finished_run
@@ -267,8 +299,25 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
                    progress=False)
     with pytest.raises(ValueError, match="holds arch 'transformer', not 'rnn'"):
         run_stages(_cfg(tmp_path, arch="rnn", first_stage_policy=str(checkpoint)), progress=False)
-    with pytest.raises(RunError, match="not both"):
-        validate(_cfg(tmp_path, first_stage_policy=str(checkpoint), first_stage_from=str(tmp_path)))
+    # a second method with the same checkpoint adopts this run's stage 1 (evaluated once); a run without the
+    # checkpoint, or with another one, may not
+    from agents.feature_cache import backbone_id
+    from agents.training import load_backbones_for, stage_features
+    from continual.runner import adopt_first_stage
+    from continual.strategies import make_strategy
+
+    replay_cfg = validate(_cfg(tmp_path, method="replay", first_stage_policy=str(moved), max_train_steps=1,
+                               first_stage_from=str(run_dir)))
+    backbones = load_backbones_for(replay_cfg)
+    data = stage_features(replay_cfg, 1, backbones)
+    _, adopted = adopt_first_stage(replay_cfg, run_dir, make_strategy("replay", arch=cfg.arch), data,
+                                   tmp_path / "adopter", backbone_id(backbones))
+    assert adopted == first
+    for other in (None, str(tmp_run_dir(cfg) / "stage_2" / "policy.pt")):
+        other_cfg = validate(_cfg(tmp_path, method="replay", first_stage_policy=other, max_train_steps=1))
+        with pytest.raises(RunError, match="another configuration .*first_stage_policy_sha256"):
+            adopt_first_stage(other_cfg, run_dir, make_strategy("replay", arch=cfg.arch), data,
+                              tmp_path / "refused", backbone_id(backbones))
     with pytest.raises(RunError, match="no such checkpoint file"):
         validate(_cfg(tmp_path, first_stage_policy=str(tmp_path / "missing.pt")))
     torch.save({"not": "a policy"}, moved)  # replaced in place: the run folder refuses it in one line
