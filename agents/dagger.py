@@ -169,7 +169,8 @@ class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _Dag
     evaluation only (collection rolls the policy out greedily, as DAgger's labels are for its own argmax)."""
 
     epochs: int = 5
-    """epochs over demonstrations + all labelled states, per round, from the previous round's weights"""
+    """epochs over demonstrations + all labelled states, per round, from the previous round's weights (may
+    change when a folder is extended: it applies to the rounds still to run, each round records its own)"""
     beta: float = 0.0
     """probability of executing the expert's action at a step while collecting (0: pure on-policy)"""
     continue_on_false_stop: bool = True
@@ -182,10 +183,11 @@ class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _Dag
     """val (validation houses: for choosing settings) or eval (unseen eval houses: the benchmark)"""
 
     def identity(self) -> dict:
-        """What a resumed folder must share (worker counts, the output folder and the number of rounds may
-        differ: a finished run is extended by asking for more rounds)."""
+        """What a resumed folder must share (worker counts, the output folder, the number of rounds and the
+        epochs may differ: a finished run is extended by asking for more rounds, trained as long as asked; each
+        round's result.json records its epochs, a round without the key those of the folder's config.json)."""
         return {k: v for k, v in asdict(self).items()
-                if k not in ("collect_workers", "eval_workers", "torch_threads", "out", "rounds")}
+                if k not in ("collect_workers", "eval_workers", "torch_threads", "out", "rounds", "epochs")}
 
 
 def _check(cfg: DaggerConfig) -> None:
@@ -280,7 +282,8 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
         policy.eval()
         save_policy(round_dir / "policy.pt", policy, backbones_id=backbone_id(backbones))
         result = evaluate_policy(policy, backbones, **eval_kwargs)
-        summary = {"round": r, "collection": stats, "train_steps": steps, "train_seconds": round(log["seconds"], 1),
+        summary = {"round": r, "collection": stats, "epochs": cfg.epochs, "train_steps": steps,
+                   "train_seconds": round(log["seconds"], 1),
                    "train_frames": data.frames(), "train_trajectories": len(data),
                    "train_final": {k: v for k, v in log["final"].items() if k != "lr"},
                    "evaluation": result.to_json()}

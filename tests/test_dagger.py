@@ -8,6 +8,7 @@ its feature cache (the data DAgger adds is the data BC already trains on, only f
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -202,6 +203,9 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     assert json.dumps(again["rounds"]) == json.dumps(summary["rounds"])
     # asking for more rounds extends the run; so does a folder written when `rounds` was part of its identity
     assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 3})) == tmp_path / "run"
+    # ... trained as long as asked (epochs apply to the rounds still to run; each round records its own)
+    assert row["epochs"] == 1 and row["train_steps"] == 1 * math.ceil(row["train_trajectories"] / 4)
+    assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 2, "epochs": 3})) == tmp_path / "run"
     config_path = tmp_path / "run" / "config.json"
     config_path.write_text(json.dumps({**json.loads(config_path.read_text()), "rounds": 1}))
     assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "rounds": 2})) == tmp_path / "run"
