@@ -41,11 +41,24 @@ def evaluation_and_training(data: Mapping[str, Any], train: Mapping[str, Any] | 
     `evaluate_policy.py --out` (training facts from `train`, when given), a `train_policy.py` summary.json (its
     policy's result and its own training facts) or a DAgger round's `round_<r>/result.json` (the round's
     evaluation and training)."""
+    if train is not None and "sr_ci95" in train and "train" in train:
+        train = training_facts_of_record(train)
     if "results" in data:
         return data["results"][data["arch"]], train if train is not None else data
     if "round" in data and "evaluation" in data:
         return data["evaluation"], train if train is not None else data
     return data, train
+
+
+def training_facts_of_record(record: Mapping[str, Any]) -> dict[str, Any]:
+    """The training facts of a committed record's summary.json, in the shape `stage1_summary` reads.
+
+    Why: `runs/` vanishes with the machine, but a committed policy can still be re-evaluated (another stop gate,
+    other houses); its record then carries the training facts of the record the checkpoint came from."""
+    t = record["train"]
+    return {"train_steps": t.get("steps"), "train_seconds": t.get("seconds"),
+            "train_final": {"bc_loss": t.get("final_bc_loss")}, "train_frames": t.get("frames"),
+            "trajectories": t.get("trajectories"), "policy_overrides": t.get("policy_overrides")}
 
 
 def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, seed: int, house_range: str,

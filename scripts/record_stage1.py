@@ -39,8 +39,9 @@ class Args:
     out: Path
     """record folder"""
     train_summary: Path | None = None
-    """training facts (train steps, seconds, final BC loss): train_policy.py's summary.json or a DAgger round's
-    result.json (None: those in --evaluation, if any)"""
+    """training facts (train steps, seconds, final BC loss): train_policy.py's summary.json, a DAgger round's
+    result.json or a committed record's summary.json (re-evaluating its checkpoint; None: those in
+    --evaluation, if any)"""
 
 
 def main(args: Args) -> None:

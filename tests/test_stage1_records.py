@@ -79,6 +79,10 @@ def test_the_evaluation_and_training_of_each_kind_of_file():
     assert got_ev is ev and got_train is dagger_round
     summary = stage1_summary(got_ev, arch="bev", setting="x", seed=0, house_range="val", train=got_train)
     assert summary["train"]["trajectories"] == 9 and summary["train"]["final_bc_loss"] == 0.5
+    # a committed record's summary.json gives the training facts of a re-evaluated committed checkpoint
+    _, from_record = evaluation_and_training(ev, summary)
+    again = stage1_summary(ev, arch="bev", setting="y", seed=0, house_range="eval", train=from_record)
+    assert again["train"] == summary["train"]
 
 
 def test_readme_stage1_table_is_the_generated_one():
