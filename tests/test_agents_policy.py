@@ -136,3 +136,22 @@ def test_deepcopy_and_lora_injection(policies, arch):
     batch = random_batch(arch, policy.config, batch_size=2, steps=4)
     with torch.no_grad():
         torch.testing.assert_close(policy(batch)["logits"], policies[arch](batch)["logits"])  # B starts at 0
+
+
+def test_bev_map_encoder_in_channels_last_equals_the_plain_layout():
+    """The map encoder runs its convolutions in channels_last (for speed); output and gradients stay those
+    of the same convolutions in the plain layout, to float rounding."""
+    from agents.encoder import BevMapEncoder
+
+    torch.manual_seed(0)
+    enc = BevMapEncoder(channels=2, size=32, out_dim=16)
+    maps = (torch.rand(6, 2, 32, 32) > 0.7).float()
+    fast = enc(maps)
+    fast.square().sum().backward()
+    fast_grads = [p.grad.clone() for p in enc.parameters()]
+    enc.zero_grad()
+    plain = enc.fc(enc.convs(maps.contiguous()))
+    plain.square().sum().backward()
+    assert torch.allclose(fast, plain, atol=1e-5)
+    for got, want in zip(fast_grads, (p.grad for p in enc.parameters()), strict=True):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-5)
