@@ -77,11 +77,16 @@ def generate_episodes(split: str, stage: int, house_range: str, preset: Preset, 
     """`per_category` episodes for each new category of `stage`, deterministic in all arguments
     (`skip_missing`: leave out categories no house of the range holds, instead of refusing)."""
     seeds = house_seeds(preset, house_range)
+    # every house of the range, generated once here: sampling cycles through the houses holding a category,
+    # and with more of them than `load_house`'s cache holds (120 train houses of `small`, a cache of 64) each
+    # draw regenerated its house (~1.5 s): 400 draws per category made episode generation the longest part
+    # of a fresh machine's first collection
+    houses = {s: load_house(s, preset.house, library) for s in seeds}
     episodes: list[Episode] = []
     for category in stage_categories(split, stage):
         rng = np.random.default_rng([EPISODES_VERSION, seed, stage, sum(map(ord, category)),
                                      sum(map(ord, house_range))])
-        with_cat = [s for s in seeds if category in load_house(s, preset.house, library).spec.categories()]
+        with_cat = [s for s in seeds if category in houses[s].spec.categories()]
         if not with_cat and skip_missing:
             continue
         if not with_cat:
@@ -95,7 +100,7 @@ def generate_episodes(split: str, stage: int, house_range: str, preset: Preset, 
                                    f"{preset.geodesic_range_m}")
             s = with_cat[order[k % len(with_cat)]]
             k += 1
-            start = sample_start(load_house(s, preset.house, library), category, rng, preset.geodesic_range_m)
+            start = sample_start(houses[s], category, rng, preset.geodesic_range_m)
             if start is None:
                 continue
             n = sum(e.goal_category == category for e in episodes)

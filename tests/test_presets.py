@@ -31,6 +31,25 @@ def test_eval_and_val_episodes_do_not_depend_on_the_training_data_fields():
         assert a == b and len(a) == 9
 
 
+def test_episode_generation_builds_each_house_once(monkeypatch):
+    """Sampling cycles through the houses holding a category; with more houses than `load_house`'s cache
+    holds (`small`: 120 train houses) each draw used to regenerate its house. Now one build per house."""
+    import cnav_sapien.episodes as episodes
+
+    calls: dict[int, int] = {}
+    real = episodes.load_house
+
+    def counting(seed, *args, **kwargs):
+        calls[seed] = calls.get(seed, 0) + 1
+        return real(seed, *args, **kwargs)
+
+    monkeypatch.setattr(episodes, "load_house", counting)
+    tiny = get_preset("tiny")
+    eps = generate_episodes("hm3d", 1, "train", tiny, 10, library=tiny.library)
+    assert len(eps) == 30 and len({e.house_seed for e in eps}) == tiny.train_houses
+    assert sorted(calls.values()) == [1] * tiny.train_houses
+
+
 def test_unknown_preset_is_one_line():
     with pytest.raises(PresetError, match="unknown preset 'huge'.*small_x3"):
         get_preset("huge")
