@@ -41,9 +41,9 @@ class BevMapEncoder(nn.Module):
     """Egocentric map [N, C, S, S] -> [N, out_dim]: three stride-2 convolutions and a linear layer.
 
     The maps go through the convolutions in `channels_last` layout: with two input channels oneDNN's
-    backward pass is 2.4x faster so (0.31 vs 0.74 s for 3,072 maps on one thread, `scripts/bench_train.py`
-    shows it on the bev arch), with the same result to float rounding; in plain layout these 0.5 M
-    multiply-adds per frame took 29 % of a bev training step."""
+    backward pass is 2.4x faster so (0.31 vs 0.74 s for 3,072 maps on one thread, timed by hand:
+    docs/experiments/measured-numbers.md), with the same result to float rounding; in plain layout these
+    0.5 M multiply-adds per frame took 29 % of a bev training step."""
 
     def __init__(self, *, channels: int = len(BEV_CHANNELS), size: int = 32, out_dim: int = 128):
         super().__init__()

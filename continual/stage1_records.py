@@ -41,8 +41,6 @@ def evaluation_and_training(data: Mapping[str, Any], train: Mapping[str, Any] | 
     `evaluate_policy.py --out` (training facts from `train`, when given), a `train_policy.py` summary.json (its
     policy's result and its own training facts) or a DAgger round's `round_<r>/result.json` (the round's
     evaluation and training)."""
-    if train is not None and "sr_ci95" in train and "train" in train:
-        train = training_facts_of_record(train)
     if "results" in data:
         return data["results"][data["arch"]], train if train is not None else data
     if "round" in data and "evaluation" in data:
@@ -50,22 +48,11 @@ def evaluation_and_training(data: Mapping[str, Any], train: Mapping[str, Any] | 
     return data, train
 
 
-def training_facts_of_record(record: Mapping[str, Any]) -> dict[str, Any]:
-    """The training facts of a committed record's summary.json, in the shape `stage1_summary` reads.
-
-    Why: `runs/` vanishes with the machine, but a committed policy can still be re-evaluated (another stop gate,
-    other houses); its record then carries the training facts of the record the checkpoint came from."""
-    t = record["train"]
-    return {"train_steps": t.get("steps"), "train_seconds": t.get("seconds"),
-            "train_final": {"bc_loss": t.get("final_bc_loss")}, "train_frames": t.get("frames"),
-            "trajectories": t.get("trajectories"), "policy_overrides": t.get("policy_overrides")}
-
-
 def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, seed: int, house_range: str,
                    train: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The record of one evaluation (`EvalResult.to_json()`), with the training facts of `train` (a
-    `train_policy.py` summary.json or a DAgger round's result.json: steps, seconds, final BC loss, frames) when
-    given."""
+    `train_policy.py` summary.json or a DAgger round's result.json: steps, seconds, final BC loss, frames; or a
+    committed record's summary.json, whose `train` block is taken as it is) when given."""
     episodes = evaluation["episodes"]
     n = len(episodes)
     counts = outcomes(episodes)
@@ -81,7 +68,11 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
         "decoding": evaluation.get("decoding"), "stop_gate": evaluation.get("stop_gate"),
         "eval_seconds": round(float(evaluation["seconds"]), 1), "eval_steps": evaluation["steps"],
     }
-    if train is not None:
+    if train is not None and "sr_ci95" in train and "train" in train:
+        # a committed record's summary.json (re-evaluating its checkpoint after `runs/` vanished): its
+        # training facts are already in this shape
+        summary["train"] = dict(train["train"])
+    elif train is not None:
         final = train.get("train_final", {})
         summary["train"] = {"steps": train.get("train_steps"), "seconds": train.get("train_seconds"),
                             "final_bc_loss": final.get("bc_loss"), "frames": train.get("train_frames"),
