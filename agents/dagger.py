@@ -6,7 +6,9 @@ closed loop they reproduce only 15-25 % of their own training episodes (README, 
 errors compound off the demonstrated states, where no label exists. DAgger (Ross, Gordon & Bagnell 2011)
 rolls the current policy out in the *train* houses, records at every visited state what the expert would do
 (the env's `expert_action`: the shortest-path or the searching expert, both replan from any pose), and
-trains on the demonstrations plus every labelled on-policy state collected so far.
+trains on the demonstrations plus every labelled on-policy state collected so far. With `rollout_preset` the
+rollouts go to train houses that no demonstration visited (`rollout_train_episodes`: new layouts, not the
+demonstrations' houses once more).
 
 Acting while collecting (`OnPolicyLabels.executed`): the policy's greedy action, except
 - with probability `beta` the expert's (the DAgger mixture; drawn per (episode seed, step), so the same in
@@ -41,7 +43,7 @@ import torch
 from tensordict import TensorDict
 
 from cnav_sapien.constants import STOP
-from cnav_sapien.episodes import Episode, get_episodes
+from cnav_sapien.episodes import Episode, get_episodes, house_seeds
 from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import atomic_write_bytes
 from cnav_sapien.presets import get_preset
@@ -181,6 +183,10 @@ class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _Dag
     """actions per collected episode at most (None: the preset's evaluation limit)"""
     eval_house_range: str = "val"
     """val (validation houses: for choosing settings) or eval (unseen eval houses: the benchmark)"""
+    rollout_preset: str | None = None
+    """roll out in the train houses of this preset that --preset's demonstrations never visited (e.g.
+    small_x3 beside small: its 240 further train houses), training still on --preset's demonstrations;
+    None: in --preset's own train houses"""
 
     def identity(self) -> dict:
         """What a resumed folder must share (worker counts, the output folder, the number of rounds and the
@@ -204,6 +210,31 @@ def _check(cfg: DaggerConfig) -> None:
         raise DaggerError(f"eval_house_range must be 'val' or 'eval' (got {cfg.eval_house_range!r})")
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     check_decoding(**cfg.decoding_kwargs())
+    if cfg.rollout_preset is not None:
+        own, other = get_preset(cfg.preset), get_preset(cfg.rollout_preset)
+        if (other.house, other.image_size, other.library) != (own.house, own.image_size, own.library):
+            raise DaggerError(f"rollout preset {other.name!r} builds other houses or images than {own.name!r}; "
+                              "choose one with the same house config, image size and library")
+        if other.train_houses <= own.train_houses:
+            raise DaggerError(f"rollout preset {other.name!r} has no train houses beyond {own.name!r}'s "
+                              f"{own.train_houses}; choose a larger one (e.g. small_x3 for small)")
+
+
+def rollout_train_episodes(cfg: DaggerConfig) -> list[Episode]:
+    """The train episodes each round rolls the policy out on, spread to `episodes_per_category`.
+
+    Why `rollout_preset`: rounds in the houses of the demonstrations stop helping after two (round 3 on
+    `small` lowers val SR while its loss falls: it learns those 120 houses); rounds in houses that no
+    demonstration visited add states of new layouts instead (docs/experiments/2026-12-18-efficientnet-stage1.md).
+    House seeds depend on the house's index only, so `small_x3`'s first 120 train houses are `small`'s and
+    are left out."""
+    if cfg.rollout_preset is None:
+        episodes = get_episodes(cfg.split, cfg.stage, "train", cfg.preset, library=cfg.library)
+    else:
+        seen = set(house_seeds(get_preset(cfg.preset), "train"))
+        episodes = [e for e in get_episodes(cfg.split, cfg.stage, "train", cfg.rollout_preset, library=cfg.library)
+                    if e.house_seed not in seen]
+    return spread_episodes(episodes, cfg.episodes_per_category)
 
 
 def _prepare_dir(cfg: DaggerConfig) -> Path:
@@ -244,8 +275,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     demos = stage_features(run_cfg, cfg.stage, backbones)
     with_bev = policy.arch == "bev"
     labels = OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
-    episodes = spread_episodes(get_episodes(cfg.split, cfg.stage, "train", cfg.preset, library=cfg.library),
-                               cfg.episodes_per_category)
+    episodes = rollout_train_episodes(cfg)
     batch_size = bc_batch_size(cfg)
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
                        workers=cfg.eval_workers, max_steps=eval_max_steps, seed=cfg.seed, library=cfg.library,

@@ -16,16 +16,19 @@ from tiny_models import TINY_POLICY, tiny_backbone_config
 
 from agents.backbones import small_backbones
 from agents.dagger import (
+    DaggerConfig,
     DaggerError,
     OnPolicyLabels,
     collect_on_policy,
     on_policy_pieces,
     on_policy_stats,
+    rollout_train_episodes,
     spread_episodes,
 )
 from agents.registry import make_policy
+from cnav_sapien import presets
 from cnav_sapien.constants import MOVE_FORWARD, STOP, TURN_LEFT
-from cnav_sapien.episodes import get_episodes
+from cnav_sapien.episodes import get_episodes, house_seeds
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -94,6 +97,31 @@ def test_spread_episodes_keeps_every_category_and_spans_the_list():
     assert spread_episodes(episodes, None) == episodes
     with pytest.raises(DaggerError):
         spread_episodes(episodes, 0)
+
+
+def test_rollout_preset_rolls_out_only_in_houses_the_demonstrations_never_visited(monkeypatch):
+    """`--rollout-preset`: a larger preset's train houses minus the training preset's own (same house seeds,
+    since a house's seed depends on its index only); a preset without further houses or with other houses
+    is refused in one line."""
+    from dataclasses import replace
+
+    tiny = presets.get_preset("tiny")
+    monkeypatch.setitem(presets.PRESETS, "tiny_x2", replace(tiny, name="tiny_x2", train_houses=5, demos_per_category=6))
+    cfg = DaggerConfig(preset="tiny", rollout_preset="tiny_x2", library="procedural", episodes_per_category=2)
+    picked = rollout_train_episodes(cfg)
+    own, new = set(house_seeds(tiny, "train")), set(house_seeds(presets.get_preset("tiny_x2"), "train"))
+    assert len(new - own) == 2 and own < new
+    assert picked and {e.house_seed for e in picked} <= new - own
+    assert {e.goal_category for e in picked} == {e.goal_category for e in get_episodes("hm3d", 1, "train", "tiny",
+                                                                                       library="procedural")}
+    default = rollout_train_episodes(DaggerConfig(preset="tiny", library="procedural", episodes_per_category=2))
+    assert {e.house_seed for e in default} <= own
+    from agents.dagger import _check
+
+    with pytest.raises(DaggerError, match="no train houses beyond"):
+        _check(DaggerConfig(preset="tiny_x2", rollout_preset="tiny"))
+    with pytest.raises(DaggerError, match="other houses"):
+        _check(DaggerConfig(preset="tiny", rollout_preset="small_x3"))
 
 
 @pytest.mark.parametrize("policy_kind", ["expert_mixture", "always_stop"])
