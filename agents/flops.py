@@ -172,11 +172,16 @@ def rollout_rate(policy: NavPolicy, batch_size: int, *, steps: int = 64, warmup:
 
 def bench_arch(arch: str, config: PolicyConfig | None = None, *, batch_size: int = 32, steps: int = 64,
                warmup: int = 3, timed: int = 10, rollout_steps: int = 64, matmul_flops: float | None = None,
-               seed: int = 0) -> dict[str, Any]:
-    """Training frames/s, rollout steps/s (batch 1 and 8), FLOPs per frame and MFU of one arch."""
+               seed: int = 0, policy: NavPolicy | None = None) -> dict[str, Any]:
+    """Training frames/s, rollout steps/s (batch 1 and 8), FLOPs per frame and MFU of one arch: a fresh
+    policy of `config`, or `policy` itself (e.g. a trained checkpoint: its dims, goal cues and detector are
+    what a real run trains; it is trained on by the benchmark)."""
     check_arch(arch)
     torch.manual_seed(seed)
-    policy = make_policy(arch, config or PolicyConfig())
+    if policy is None:
+        policy = make_policy(arch, config or PolicyConfig())
+    elif policy.arch != arch:
+        raise ValueError(f"the given policy is a {policy.arch}, not a {arch}")
     flops = policy_flops_per_frame(policy, random_batch(arch, policy.config, batch_size=2, steps=steps, seed=seed))
     batch = random_batch(arch, policy.config, batch_size=batch_size, steps=steps, seed=seed)
     train = train_rate(policy, batch, warmup=warmup, timed=timed)
@@ -198,8 +203,10 @@ def bench_arch(arch: str, config: PolicyConfig | None = None, *, batch_size: int
 
 def bench_train(archs: Sequence[str] = ARCHS, *, batch_size: int = 32, steps: int = 64, warmup: int = 3,
                 timed: int = 10, rollout_steps: int = 64, threads: int | None = 1, matmul_n: int = 2048,
-                config: PolicyConfig | None = None, seed: int = 0) -> dict[str, Any]:
-    """`bench_arch` for each arch with the default (paper-size) configs, plus the matmul reference.
+                config: PolicyConfig | None = None, seed: int = 0,
+                policy: NavPolicy | None = None) -> dict[str, Any]:
+    """`bench_arch` for each arch with the default (paper-size) configs, or for `policy` alone (`archs` must
+    then be its arch), plus the matmul reference.
 
     `threads`: torch intra-op threads for the whole benchmark (None: leave torch's setting). The matmul
     rate is measured before and after the archs and the better of the two is the MFU denominator.
@@ -213,7 +220,7 @@ def bench_train(archs: Sequence[str] = ARCHS, *, batch_size: int = 32, steps: in
         out: dict[str, Any] = {}
         for arch in archs:
             out[arch] = bench_arch(arch, config, batch_size=batch_size, steps=steps, warmup=warmup, timed=timed,
-                                   rollout_steps=rollout_steps, matmul_flops=matmul, seed=seed)
+                                   rollout_steps=rollout_steps, matmul_flops=matmul, seed=seed, policy=policy)
         after = matmul_flops_per_s(matmul_n)
         if after > matmul:
             for arch in archs:

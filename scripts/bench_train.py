@@ -2,6 +2,11 @@
 
     python scripts/bench_train.py --json
     python scripts/bench_train.py --archs transformer --threads 2
+    python scripts/bench_train.py --steps 200 --threads 2 \
+        --checkpoint benchmarks/stage1/bev_effnet_search_cues_dagger2_sample_gate03_s0_eval/policy.pt
+
+`--checkpoint` times the policy a real run trains (its arch, input dims, goal cues, weights) instead of the
+paper-size default configs, so that a speed change to that model is measured on it.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ class Args:
     """size of the reference fp32 matmul"""
     seed: int = 0
     """seed of the weights and the random batches"""
+    checkpoint: str | None = None
+    """time this trained policy (scripts/train_policy.py or dagger.py writes one) instead of --archs' defaults"""
     json: bool = False
     """print one JSON object instead of a table"""
 
@@ -42,13 +49,19 @@ def main(args: Args) -> None:
     from agents.flops import bench_train
     from agents.registry import check_arch
 
+    policy = None
+    if args.checkpoint is not None:
+        from agents.bc import load_policy
+
+        policy = load_policy(args.checkpoint)
+        args.archs = (policy.arch,)
     for arch in args.archs:
         check_arch(arch)
     if min(args.batch_size, args.steps, args.timed, args.rollout_steps, args.matmul_n) < 1 or args.warmup < 0:
         raise ValueError("batch_size, steps, timed, rollout_steps and matmul_n must be >= 1, warmup >= 0")
     result = bench_train(args.archs, batch_size=args.batch_size, steps=args.steps, warmup=args.warmup,
                          timed=args.timed, rollout_steps=args.rollout_steps, threads=args.threads or None,
-                         matmul_n=args.matmul_n, seed=args.seed)
+                         matmul_n=args.matmul_n, seed=args.seed, policy=policy)
     if args.json:
         print(json.dumps(result))
         return

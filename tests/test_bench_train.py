@@ -56,3 +56,21 @@ def test_bench_script_refuses_unknown_arch():
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 2 and proc.stderr.strip() == (
         "error: unknown arch 'rnnn' (expected one of: rnn, transformer, bev, llm)")
+
+
+def test_bench_script_times_a_checkpoint_with_its_own_dims(tmp_path):
+    """`--checkpoint`: the trained policy is timed (its arch and its parameter count, here a non-default
+    rgb_dim and map size), not a default config of `--archs`."""
+    from agents.bc import save_policy
+
+    config = PolicyConfig(rgb_dim=24, depth_dim=8, d_model=32, ff_dim=64, num_heads=2, bev_size=16, bev_dim=16)
+    policy = make_policy("bev", config)
+    path = save_policy(tmp_path / "policy.pt", policy)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--checkpoint", str(path), "--archs", "rnn",
+         "--batch-size", "2", "--steps", "4", "--warmup", "0", "--timed", "1", "--rollout-steps", "2",
+         "--matmul-n", "128", "--json"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "rnn" not in doc and doc["bev"]["parameters"] == sum(p.numel() for p in policy.parameters())
+    assert doc["bev"]["parameters"] != sum(p.numel() for p in make_policy("bev", PolicyConfig()).parameters())
