@@ -182,7 +182,8 @@ class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _Dag
     max_steps: int | None = None
     """actions per collected episode at most (None: the preset's evaluation limit)"""
     eval_house_range: str = "val"
-    """val (validation houses: for choosing settings) or eval (unseen eval houses: the benchmark)"""
+    """val (validation houses: for choosing settings), val_unseen (validation houses with the eval houses'
+    furniture models) or eval (unseen eval houses: the benchmark)"""
     rollout_preset: str | None = None
     """roll out in the train houses of this preset that --preset's demonstrations never visited (e.g.
     small_x3 beside small: its 240 further train houses), training still on --preset's demonstrations;
@@ -206,8 +207,8 @@ def _check(cfg: DaggerConfig) -> None:
         raise DaggerError(f"rounds and epochs must be >= 1 (got {cfg.rounds}, {cfg.epochs})")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         raise DaggerError(f"max_steps must be >= 1 (got {cfg.max_steps})")
-    if cfg.eval_house_range not in ("val", "eval"):
-        raise DaggerError(f"eval_house_range must be 'val' or 'eval' (got {cfg.eval_house_range!r})")
+    if cfg.eval_house_range not in ("val", "val_unseen", "eval"):
+        raise DaggerError(f"eval_house_range must be 'val', 'val_unseen' or 'eval' (got {cfg.eval_house_range!r})")
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     check_decoding(**cfg.decoding_kwargs())
     if cfg.rollout_preset is not None:

@@ -58,7 +58,8 @@ class SingleStageConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, D
     trained policy; the baselines act their own way."""
 
     eval_house_range: str = "eval"
-    """eval (unseen houses: the benchmark) or val (unseen houses, train furniture: for choosing settings)"""
+    """eval (unseen houses: the benchmark), val (unseen houses, train furniture: for choosing settings) or
+    val_unseen (unseen houses with the eval houses' furniture models: for choosing settings)"""
     baselines: bool = True
     """also evaluate the random and forward-until-blocked baselines"""
     holdout_houses: int = 0
@@ -90,8 +91,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
-    if cfg.eval_house_range not in ("eval", "val"):
-        raise TrainingError(f"eval_house_range must be 'eval' or 'val' (got {cfg.eval_house_range!r})")
+    if cfg.eval_house_range not in ("eval", "val", "val_unseen"):
+        raise TrainingError(f"eval_house_range must be 'eval', 'val' or 'val_unseen' (got {cfg.eval_house_range!r})")
     check_training_options(cfg)
     if not 0 <= cfg.holdout_houses < preset.train_houses:  # before any work; holdout_split checks the demos
         raise TrainingError(f"holdout_houses must be between 1 and {preset.train_houses - 1} (0: off), "

@@ -51,7 +51,7 @@ class Episode:
 
 def house_seeds(preset: Preset, house_range: str) -> list[int]:
     n = {"train": preset.train_houses, "eval": preset.eval_houses, "pretrain": preset.pretrain_houses,
-         "val": preset.eval_houses}[
+         "val": preset.eval_houses, "val_unseen": preset.eval_houses}[
         check_house_range(house_range)]
     return [house_seed(house_range, i) for i in range(n)]
 

@@ -23,13 +23,19 @@ NUM_STAGES = 4
 # House seed ranges: [start, stop). Disjoint, so evaluation is in unseen houses and the backbones are
 # pretrained on houses that neither training nor evaluation ever use. "val" houses are unseen too but
 # furnished with the *train* furniture models: choosing settings there never looks at the eval houses, and
-# comparing val with eval separates "new house" from "new furniture model" failures.
+# comparing val with eval separates "new house" from "new furniture model" failures. "val_unseen" houses
+# are unseen and furnished with the *eval* houses' furniture models (UNSEEN_MODEL_RANGES): the eval houses'
+# distribution without their houses or episodes, for choosing settings that depend on recognising unseen
+# models (a stop gate tuned on "val" trusts the goal detector more than it deserves on eval houses). The
+# price: a choice made there has seen the eval models (never their houses); training never sees them.
 HOUSE_SEED_RANGES: dict[str, tuple[int, int]] = {
     "train": (0, 100_000),
     "eval": (1_000_000, 1_100_000),
     "pretrain": (2_000_000, 2_100_000),
     "val": (3_000_000, 3_100_000),
+    "val_unseen": (4_000_000, 4_100_000),
 }
+UNSEEN_MODEL_RANGES = ("eval", "val_unseen")  # furnished with the furniture models training never sees
 
 
 class SplitError(ValueError):

@@ -48,7 +48,8 @@ class Args(DecodingOptions):
     """at most this many episodes per category"""
     house_range: str = "eval"
     """eval (unseen houses: the benchmark), val (unseen houses with the train furniture models: for choosing
-    settings) or train (the demonstration episodes: a check of fitting)"""
+    settings), val_unseen (unseen houses with the eval houses' furniture models: for choosing settings that
+    depend on recognising unseen models) or train (the demonstration episodes: a check of fitting)"""
     image_size: int | None = None
     """camera resolution (None: the preset's)"""
     library: str | None = None

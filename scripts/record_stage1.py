@@ -33,7 +33,7 @@ class Args:
     seed: int
     """training seed"""
     house_range: str
-    """houses evaluated in: eval, val or train"""
+    """houses evaluated in: eval, val, val_unseen or train"""
     command: str
     """the commands that made it"""
     out: Path

@@ -226,6 +226,28 @@ def test_val_house_range_uses_unseen_houses_with_train_models():
     assert val_models and not val_models & (eval_models - train_models)
 
 
+def test_val_unseen_house_range_uses_unseen_houses_with_the_eval_models():
+    """house_range="val_unseen": houses of their own seed range, furnished like the eval houses (with the
+    furniture models training never sees), so that a setting depending on recognising unseen models can be
+    chosen without the eval houses; the houses of "val" and "eval" are unchanged by its existence."""
+    from cnav_sapien.episodes import house_seeds
+    from cnav_sapien.presets import get_preset
+    from cnav_sapien.scenes.generator import generate_house
+
+    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=3, image_size=IMAGE,
+                  progress=False, episodes_limit=1)
+    result = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="val_unseen", **kwargs)
+    assert result.house_range == "val_unseen" and "eval houses' furniture models" in format_table(result)
+    assert all(4_000_000 <= r.house_seed < 4_100_000 for r in result.episodes)
+    p = get_preset("tiny")
+    models = lambda seed: {o.model_id for o in generate_house(seed, p.house, p.library).objects}  # noqa: E731
+    unseen = set().union(*(models(s) for s in house_seeds(p, "val_unseen")))
+    eval_models = set().union(*(models(s) for s in house_seeds(p, "eval")))
+    train_models = set().union(*(models(s) for s in house_seeds(p, "train") + house_seeds(p, "val")))
+    assert unseen & (eval_models - train_models)  # shares the eval-only models ...
+    assert not unseen & (train_models - eval_models)  # ... and none of the train-only ones
+
+
 def test_forward_until_blocked_turns_when_blocked():
     policy = ForwardUntilBlockedPolicy(seed=0, max_turns=3, stop_after=4)
     state = policy.initial_state(1)

@@ -11,7 +11,8 @@ from cnav_sapien.splits import NUM_STAGES, check_category, check_split, split_ca
 
 from .records import EvaluationError
 
-EVAL_HOUSE_RANGES = ("eval", "val", "train")  # what a policy may be evaluated on (pretrain houses: backbones only)
+# what a policy may be evaluated on (pretrain houses: backbones only)
+EVAL_HOUSE_RANGES = ("eval", "val", "val_unseen", "train")
 
 
 
@@ -58,7 +59,8 @@ def eval_episodes(split: str, preset: str, stages: Sequence[int], categories: Se
     """Episodes of `categories` in the eval (unseen) houses of `stages`, in file order; with `episodes_limit`
     the first that many of each category. `house_range="train"`: the demonstration episodes of the train
     houses instead (a check of fitting, never a benchmark number); `"val"`: unseen validation houses with the
-    train furniture models (for choosing settings without looking at the eval houses)."""
+    train furniture models (for choosing settings without looking at the eval houses); `"val_unseen"`: unseen
+    validation houses with the eval houses' furniture models (`cnav_sapien.splits`)."""
     if episodes_limit is not None and episodes_limit < 1:
         raise EvaluationError(f"episodes_limit {episodes_limit} must be >= 1")
     wanted = set(categories)

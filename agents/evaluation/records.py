@@ -149,7 +149,8 @@ def format_outcomes(counts: Mapping[str, Any]) -> str:
 
 def format_table(result: EvalResult) -> str:
     """A plain-text table: one row per category, then the mean over categories."""
-    houses = {"eval": "unseen", "val": "VALIDATION (unseen, train furniture models)"}.get(
+    houses = {"eval": "unseen", "val": "VALIDATION (unseen, train furniture models)",
+              "val_unseen": "VALIDATION (unseen, the eval houses' furniture models)"}.get(
         result.house_range, "TRAIN (demonstration episodes)")
     lines = [f"{result.policy} on {result.split}/{result.preset} stages {result.stages} ({houses} houses, "
              f"max {result.max_steps} steps"

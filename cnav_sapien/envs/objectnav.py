@@ -38,7 +38,7 @@ from ..scenes.cache import House, load_house
 from ..splits import check_house_range, check_split, check_stage
 from .house_builder import build_house_actors
 
-HOUSE_RANGES = ("train", "eval", "pretrain", "val")
+HOUSE_RANGES = ("train", "eval", "pretrain", "val", "val_unseen")
 
 
 class EnvConfigError(ValueError):

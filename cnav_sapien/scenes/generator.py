@@ -22,7 +22,7 @@ from shapely.prepared import prep
 
 from ..assets import AssetLibrary
 from ..libraries import get_library
-from ..splits import house_range_of
+from ..splits import UNSEEN_MODEL_RANGES, house_range_of
 from .spec import Door, Light, ObjectSpec, Room, SceneSpec, Wall
 
 GENERATOR_VERSION = 2  # bump when houses from the same seed change (episode files record it)
@@ -249,7 +249,7 @@ def generate_house(seed: int, config: HouseConfig | None = None, library: str = 
 
     cfg = config or HouseConfig()
     lib = get_library(library)
-    instance_split = "eval" if house_range_of(seed) == "eval" else "train"
+    instance_split = "eval" if house_range_of(seed) in UNSEEN_MODEL_RANGES else "train"
     rng = np.random.default_rng([RNG_STREAM, seed])
     width = round(float(rng.uniform(*cfg.width_m)), 2)
     depth = round(float(rng.uniform(*cfg.depth_m)), 2)
