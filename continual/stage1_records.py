@@ -125,8 +125,8 @@ def format_stage1_table(records: Sequence[Mapping[str, Any]]) -> str:
     header = ("| arch | setting | seed | houses | episodes | SR (95 % CI) | SPL | success / false stop / time-out "
               "| final BC loss | record |\n|---|---|---|---|---|---|---|---|---|---|")
     rows = []
-    order = {"eval": 0, "val": 1, "train": 2}
-    for r in sorted(records, key=lambda r: (order.get(r["house_range"], 3), r["arch"], r["setting"], r["seed"])):
+    order = {"eval": 0, "val_unseen": 1, "val": 2, "train": 3}
+    for r in sorted(records, key=lambda r: (order.get(r["house_range"], 4), r["arch"], r["setting"], r["seed"])):
         o = r.get("outcomes", {})
         loss = (r.get("train") or {}).get("final_bc_loss")
         low, high = r["sr_ci95"]
