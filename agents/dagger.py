@@ -53,6 +53,7 @@ from .bc import load_policy, save_policy, train_bc
 from .config import DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
 from .evaluation.api import Rollout, rollout_episodes
+from .evaluation.episodes import UNSEEN_HOUSE_RANGES
 from .evaluation.records import EvalResult, format_outcomes, outcome_counts
 from .evaluation.rollout import check_compatible, check_decoding, check_stop_gate
 from .feature_cache import FeatureCache, backbone_id, write_feature_cache
@@ -207,8 +208,9 @@ def _check(cfg: DaggerConfig) -> None:
         raise DaggerError(f"rounds and epochs must be >= 1 (got {cfg.rounds}, {cfg.epochs})")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         raise DaggerError(f"max_steps must be >= 1 (got {cfg.max_steps})")
-    if cfg.eval_house_range not in ("val", "val_unseen", "eval"):
-        raise DaggerError(f"eval_house_range must be 'val', 'val_unseen' or 'eval' (got {cfg.eval_house_range!r})")
+    if cfg.eval_house_range not in UNSEEN_HOUSE_RANGES:
+        raise DaggerError(f"eval_house_range must be one of {', '.join(UNSEEN_HOUSE_RANGES)} "
+                          f"(got {cfg.eval_house_range!r})")
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     check_decoding(**cfg.decoding_kwargs())
     if cfg.rollout_preset is not None:

@@ -20,6 +20,7 @@ from .baselines import ForwardUntilBlockedPolicy, RandomPolicy
 from .bc import save_policy, teacher_forced_metrics, train_bc
 from .config import BcOptions, DataOptions, DecodingOptions, EvalOptions, TrainOptions
 from .evaluation import evaluate_policy
+from .evaluation.episodes import UNSEEN_HOUSE_RANGES
 from .feature_cache import backbone_id
 from .registry import check_arch
 from .stage_data import FeatureStageData
@@ -91,8 +92,9 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
     check_arch(cfg.arch)
     check_split(cfg.split)
     preset = get_preset(cfg.preset)
-    if cfg.eval_house_range not in ("eval", "val", "val_unseen"):
-        raise TrainingError(f"eval_house_range must be 'eval', 'val' or 'val_unseen' (got {cfg.eval_house_range!r})")
+    if cfg.eval_house_range not in UNSEEN_HOUSE_RANGES:
+        raise TrainingError(f"eval_house_range must be one of {', '.join(UNSEEN_HOUSE_RANGES)} "
+                            f"(got {cfg.eval_house_range!r})")
     check_training_options(cfg)
     if not 0 <= cfg.holdout_houses < preset.train_houses:  # before any work; holdout_split checks the demos
         raise TrainingError(f"holdout_houses must be between 1 and {preset.train_houses - 1} (0: off), "

@@ -202,7 +202,7 @@ def test_train_house_range_plays_the_demonstration_episodes():
     assert [r.episode_id for r in result.episodes] == [e.episode_id for e in train]
     assert all(r.house_seed < 100_000 for r in result.episodes)  # the train seed range
     assert result.house_range == "train" and "TRAIN" in format_table(result)
-    with pytest.raises(EvaluationError, match="house_range must be one of eval, val, train"):
+    with pytest.raises(EvaluationError, match="house_range must be one of eval, val, val_unseen, train"):
         evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="pretrain", **kwargs)
 
 

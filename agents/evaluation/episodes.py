@@ -11,8 +11,10 @@ from cnav_sapien.splits import NUM_STAGES, check_category, check_split, split_ca
 
 from .records import EvaluationError
 
-# what a policy may be evaluated on (pretrain houses: backbones only)
-EVAL_HOUSE_RANGES = ("eval", "val", "val_unseen", "train")
+# unseen houses: where training and DAgger runs score their policies (the benchmark's eval, or a validation range)
+UNSEEN_HOUSE_RANGES = ("eval", "val", "val_unseen")
+# what a policy may be evaluated on (train: a check of fitting; pretrain houses: backbones only)
+EVAL_HOUSE_RANGES = (*UNSEEN_HOUSE_RANGES, "train")
 
 
 

@@ -35,10 +35,10 @@ from ..geometry import wrap_angle
 from ..presets import get_preset
 from ..robot import ROBOT_UID
 from ..scenes.cache import House, load_house
-from ..splits import check_house_range, check_split, check_stage
+from ..splits import HOUSE_SEED_RANGES, check_house_range, check_split, check_stage
 from .house_builder import build_house_actors
 
-HOUSE_RANGES = ("train", "eval", "pretrain", "val", "val_unseen")
+HOUSE_RANGES = tuple(HOUSE_SEED_RANGES)  # every seed range of `cnav_sapien.splits`
 
 
 class EnvConfigError(ValueError):
