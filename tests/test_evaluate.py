@@ -206,44 +206,42 @@ def test_train_house_range_plays_the_demonstration_episodes():
         evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="pretrain", **kwargs)
 
 
-def test_val_house_range_uses_unseen_houses_with_train_models():
-    """house_range="val": houses of their own seed range (never trained or evaluated on), furnished with the
-    train furniture models, so settings can be chosen without looking at the eval houses."""
+def _play_one_chair_episode_per_house(house_range: str):
+    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=3, image_size=IMAGE,
+                  progress=False, episodes_limit=1)
+    return evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range=house_range, **kwargs)
+
+
+def _furniture_models(*house_ranges: str) -> set[str]:
+    """Every furniture model in the tiny preset's houses of `house_ranges`."""
     from cnav_sapien.episodes import house_seeds
     from cnav_sapien.presets import get_preset
     from cnav_sapien.scenes.generator import generate_house
 
-    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=3, image_size=IMAGE,
-                  progress=False, episodes_limit=1)
-    result = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="val", **kwargs)
+    p = get_preset("tiny")
+    return {o.model_id for r in house_ranges for s in house_seeds(p, r)
+            for o in generate_house(s, p.house, p.library).objects}
+
+
+def test_val_house_range_uses_unseen_houses_with_train_models():
+    """house_range="val": houses of their own seed range (never trained or evaluated on), furnished with the
+    train furniture models, so settings can be chosen without looking at the eval houses."""
+    result = _play_one_chair_episode_per_house("val")
     assert result.house_range == "val" and "VALIDATION" in format_table(result)
     assert all(3_000_000 <= r.house_seed < 3_100_000 for r in result.episodes)
-    p = get_preset("tiny")
-    models = lambda seed: {o.model_id for o in generate_house(seed, p.house, p.library).objects}  # noqa: E731
-    val_models = set().union(*(models(s) for s in house_seeds(p, "val")))
-    eval_models = set().union(*(models(s) for s in house_seeds(p, "eval")))
-    train_models = set().union(*(models(s) for s in house_seeds(p, "train")))
-    assert val_models and not val_models & (eval_models - train_models)
+    val_models = _furniture_models("val")
+    assert val_models and not val_models & (_furniture_models("eval") - _furniture_models("train"))
 
 
 def test_val_unseen_house_range_uses_unseen_houses_with_the_eval_models():
     """house_range="val_unseen": houses of their own seed range, furnished like the eval houses (with the
     furniture models training never sees), so that a setting depending on recognising unseen models can be
-    chosen without the eval houses; the houses of "val" and "eval" are unchanged by its existence."""
-    from cnav_sapien.episodes import house_seeds
-    from cnav_sapien.presets import get_preset
-    from cnav_sapien.scenes.generator import generate_house
-
-    kwargs = dict(split="hm3d", preset="tiny", categories=["chair"], stages=[1], max_steps=3, image_size=IMAGE,
-                  progress=False, episodes_limit=1)
-    result = evaluate_policy(ForwardUntilBlockedPolicy(seed=0), None, house_range="val_unseen", **kwargs)
+    chosen without the eval houses."""
+    result = _play_one_chair_episode_per_house("val_unseen")
     assert result.house_range == "val_unseen" and "eval houses' furniture models" in format_table(result)
     assert all(4_000_000 <= r.house_seed < 4_100_000 for r in result.episodes)
-    p = get_preset("tiny")
-    models = lambda seed: {o.model_id for o in generate_house(seed, p.house, p.library).objects}  # noqa: E731
-    unseen = set().union(*(models(s) for s in house_seeds(p, "val_unseen")))
-    eval_models = set().union(*(models(s) for s in house_seeds(p, "eval")))
-    train_models = set().union(*(models(s) for s in house_seeds(p, "train") + house_seeds(p, "val")))
+    unseen, eval_models = _furniture_models("val_unseen"), _furniture_models("eval")
+    train_models = _furniture_models("train", "val")
     assert unseen & (eval_models - train_models)  # shares the eval-only models ...
     assert not unseen & (train_models - eval_models)  # ... and none of the train-only ones
 
