@@ -99,10 +99,13 @@ class DecodingOptions:
     stop_gate: float = 0.0
     """evaluation takes stop only where the policy's goal detector gives the goal p(visible) >= this in the
     current frame (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
+    stop_distance: float = 0.0
+    """evaluation takes stop only where the policy's goal detector puts the goal at most this many metres away
+    in the current frame (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
 
     def decoding_kwargs(self) -> dict:
         return {"decoding": self.decoding, "temperature": self.temperature, "stop_threshold": self.stop_threshold,
-                "stop_gate": self.stop_gate}
+                "stop_gate": self.stop_gate, "stop_distance": self.stop_distance}
 
 
 @dataclass

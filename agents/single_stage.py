@@ -127,7 +127,8 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
     rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
-                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate, **kwargs)}
+                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate,
+                                      stop_distance=cfg.stop_distance, **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
@@ -137,7 +138,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "length_buckets": cfg.length_buckets,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
                "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
-               "stop_gate": cfg.stop_gate,
+               "stop_gate": cfg.stop_gate, "stop_distance": cfg.stop_distance,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
                "train_frames": data.frames(), "trajectories": len(data),

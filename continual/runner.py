@@ -125,6 +125,8 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
             d.pop("stop_threshold")
         if d["stop_gate"] == 0.0:  # likewise
             d.pop("stop_gate")
+        if d["stop_distance"] == 0.0:  # likewise
+            d.pop("stop_distance")
         if d["demo_expert"] == "shortest":  # likewise
             d.pop("demo_expert")
         if d["length_buckets"] == 0:  # likewise
@@ -272,7 +274,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress,
                                      decoding=cfg.decoding, temperature=cfg.temperature,
-                                     stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate)
+                                     stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate,
+                                     stop_distance=cfg.stop_distance)
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")

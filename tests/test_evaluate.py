@@ -116,6 +116,39 @@ def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbon
     assert "stop_gate" not in RunConfig().identity() and RunConfig(stop_gate=0.3).identity()["stop_gate"] == 0.3
 
 
+def test_stop_distance_takes_stop_only_where_the_goal_detector_puts_the_goal_near(backbones):
+    """The distance gate: with the detector's distance estimate 0.5 m a policy that wants to stop stops at
+    once under a 1 m gate; at 8 m it walks to max_steps. Off (0) it never overrides; negative is one line; a
+    policy without goal cues is refused (also from a run config, before any work)."""
+    from agents.training import TrainingError, check_training_options
+    from continual.runner import RunConfig
+
+    policy = cue_policy(stop_bias=30.0)
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=5, episodes_limit=2, image_size=IMAGE,
+                  progress=False, batch_envs=2, stop_distance=1.0)
+    detector = policy.encoder.goal_detector
+    with torch.no_grad():
+        detector.distance_weight.zero_()
+        detector.distance_bias.fill_(0.5)  # 0.5 m whatever the frame
+    near = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == 1 and e.goal_distance < 1.0 for e in near.episodes)
+    with torch.no_grad():
+        detector.distance_bias.fill_(8.0)
+    far = evaluate_policy(policy, backbones, **kwargs)
+    assert all(not e.called_stop and e.steps == 5 and e.goal_distance > 1.0 for e in far.episodes)
+    assert far.stop_distance == 1.0 and "puts the goal within 1 m" in format_table(far)
+    off = evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": 0.0})
+    assert all(e.called_stop and e.steps == 1 for e in off.episodes)
+    with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
+        evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
+    with pytest.raises(EvaluationError, match="stop distance must be a number of metres >= 0"):
+        evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": -1.0})
+    with pytest.raises(TrainingError, match="needs a policy with goal cues"):
+        check_training_options(RunConfig(stop_distance=1.5))
+    assert "stop_distance" not in RunConfig().identity()
+    assert RunConfig(stop_distance=1.5).identity()["stop_distance"] == 1.5
+
+
 def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
     """A policy with goal cues records its detector's p(visible) and distance for the goal at its last action
     (why a false stop happened: with or without the goal in view); both survive the workers' JSON."""

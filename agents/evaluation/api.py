@@ -42,7 +42,7 @@ def evaluate_policy(
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
     house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-    stop_gate: float = 0.0,
+    stop_gate: float = 0.0, stop_distance: float = 0.0,
 ) -> EvalResult:
     """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
@@ -68,6 +68,9 @@ def evaluate_policy(
         stop_gate: in [0, 1), policies with goal cues only: `stop` is only taken where the policy's goal
             detector gives the goal category p(visible) >= this in the current frame (a stop verified by the
             detector); elsewhere the best (or a sampled) other action. 0 (the default) never overrides.
+        stop_distance: metres >= 0, policies with goal cues only: `stop` is only taken where the goal
+            detector's distance estimate for the goal is at most this (p(visible) says "in view within 4 m",
+            success needs ~1 m); 0 (the default) never overrides.
     """
     from cnav_sapien.presets import get_preset
 
@@ -80,15 +83,15 @@ def evaluate_policy(
     check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
-    check_decoding(decoding, temperature, stop_threshold, stop_gate)
-    check_stop_gate(policy, stop_gate)
+    check_decoding(decoding, temperature, stop_threshold, stop_gate, stop_distance)
+    check_stop_gate(policy, stop_gate, stop_distance)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     records, _, seconds, timing = rollout_episodes(
         policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
         video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
         batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
-        stop_threshold=stop_threshold, stop_gate=stop_gate)
+        stop_threshold=stop_threshold, stop_gate=stop_gate, stop_distance=stop_distance)
     per_category, sr, spl, soft_spl = aggregate(records, categories)
     return EvalResult(
         policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
@@ -98,7 +101,7 @@ def evaluate_policy(
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
         house_range=house_range, decoding=decoding, temperature=float(temperature),
-        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate),
+        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate), stop_distance=float(stop_distance),
         timing_s={k: round(v, 2) for k, v in timing.items()})
 
 
@@ -107,7 +110,7 @@ def rollout_episodes(
     max_steps: int = NAV.max_episode_steps, seed: int = 0, video_dir: str | Path | None = None,
     topdown_dir: str | Path | None = None, library: str | None = None, progress: bool = True,
     image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
-    temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0,
+    temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0, stop_distance: float = 0.0,
     labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
 ) -> Rollout:
     """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
@@ -125,7 +128,7 @@ def rollout_episodes(
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
                          decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
-                         stop_gate=stop_gate, labels=labels, expert=expert)
+                         stop_gate=stop_gate, stop_distance=stop_distance, labels=labels, expert=expert)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()

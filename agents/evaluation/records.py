@@ -78,6 +78,7 @@ class EvalResult:
     temperature: float = 1.0
     stop_threshold: float = 0.0
     stop_gate: float = 0.0
+    stop_distance: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)
     """where the evaluation's time went: worker-seconds per phase (`rollout.TIMING_PHASES`, "other" (Python
     between them), "total") and "steps"; empty in results written before it was recorded"""
@@ -158,6 +159,8 @@ def format_table(result: EvalResult) -> str:
              + (f", stop only at p(stop) >= {result.stop_threshold:g}" if result.stop_threshold > 0 else "")
              + (f", stop only where the goal detector sees the goal (p >= {result.stop_gate:g})"
                 if result.stop_gate > 0 else "")
+             + (f", stop only where the goal detector puts the goal within {result.stop_distance:g} m"
+                if result.stop_distance > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():

@@ -51,10 +51,10 @@ def policy_name(policy: RolloutPolicy) -> str:
     return str(getattr(policy, "label", None) or getattr(policy, "arch", None) or type(policy).__name__)
 
 
-def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0, stop_gate: float = 0.0
-                   ) -> None:
-    """One-line refusal of an unknown decoding, a temperature that is not a positive finite number or a stop
-    threshold or stop gate outside [0, 1)."""
+def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0, stop_gate: float = 0.0,
+                   stop_distance: float = 0.0) -> None:
+    """One-line refusal of an unknown decoding, a temperature that is not a positive finite number, a stop
+    threshold or stop gate outside [0, 1) or a stop distance that is not a finite number >= 0."""
     if decoding not in DECODINGS:
         raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
     if not (math.isfinite(float(temperature)) and float(temperature) > 0):
@@ -63,11 +63,15 @@ def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.
         raise EvaluationError(f"stop threshold must be in [0, 1), got {stop_threshold}")
     if not 0.0 <= float(stop_gate) < 1.0:
         raise EvaluationError(f"stop gate must be in [0, 1), got {stop_gate}")
+    if not (math.isfinite(float(stop_distance)) and float(stop_distance) >= 0):
+        raise EvaluationError(f"stop distance must be a number of metres >= 0, got {stop_distance}")
 
 
-def check_stop_gate(policy: RolloutPolicy, stop_gate: float) -> None:
-    """A stop gate needs the policy's goal detector (goal cues); one line for a policy without one."""
-    if stop_gate > 0 and getattr(getattr(policy, "encoder", None), "goal_detector", None) is None:
+def check_stop_gate(policy: RolloutPolicy, stop_gate: float, stop_distance: float = 0.0) -> None:
+    """A stop gate (on p(visible) or on distance) needs the policy's goal detector (goal cues); one line for a
+    policy without one."""
+    detector = getattr(getattr(policy, "encoder", None), "goal_detector", None)
+    if (stop_gate > 0 or stop_distance > 0) and detector is None:
         raise EvaluationError(f"a stop gate needs a policy with goal cues (its goal detector decides); "
                               f"{policy_name(policy)} has none")
 
@@ -101,7 +105,8 @@ class EpisodeRunner:
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
                  decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-                 stop_gate: float = 0.0, labels: StepLabels | None = None, expert: str = "shortest"):
+                 stop_gate: float = 0.0, stop_distance: float = 0.0, labels: StepLabels | None = None,
+                 expert: str = "shortest"):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -120,7 +125,8 @@ class EpisodeRunner:
         encoder = getattr(policy, "encoder", None)
         self.detector = getattr(encoder, "goal_detector", None)  # goal-cue policies: recorded per episode
         self.stop_gate = float(stop_gate)
-        check_stop_gate(policy, self.stop_gate)
+        self.stop_distance = float(stop_distance)
+        check_stop_gate(policy, self.stop_gate, self.stop_distance)
         self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
@@ -180,18 +186,22 @@ class EpisodeRunner:
         return TensorDict(data, batch_size=[n]).to(self.device)
 
     def _choose(self, logits: torch.Tensor, generators: list[torch.Generator] | None,
-                goal_visible: list[float] | None = None) -> tuple[list[int], list[float]]:
+                answer: tuple[list[float], list[float]] | None = None) -> tuple[list[int], list[float]]:
         """One action per row: argmax, or a draw of row k by generator k (rows never share randomness); and
-        each row's p(stop). Rows whose p(stop) is under `stop_threshold`, or whose goal detector's p(visible)
-        is under `stop_gate`, choose among the other actions."""
+        each row's p(stop). Rows whose p(stop) is under `stop_threshold`, whose goal detector's p(visible)
+        is under `stop_gate`, or whose detector distance (`answer`: p(visible), metres) is over
+        `stop_distance`, choose among the other actions."""
         logits = logits.detach().float().cpu()
         stop_probs = torch.softmax(logits, dim=-1)[:, STOP]
         if self.stop_threshold > 0:
             logits = logits.clone()
             logits[stop_probs < self.stop_threshold, STOP] = -math.inf
-        if self.stop_gate > 0 and goal_visible is not None:
+        if self.stop_gate > 0 and answer is not None:
             logits = logits.clone()
-            logits[torch.tensor(goal_visible) < self.stop_gate, STOP] = -math.inf
+            logits[torch.tensor(answer[0]) < self.stop_gate, STOP] = -math.inf
+        if self.stop_distance > 0 and answer is not None:
+            logits = logits.clone()
+            logits[torch.tensor(answer[1]) > self.stop_distance, STOP] = -math.inf
         if generators is None:
             return logits.argmax(-1).tolist(), stop_probs.tolist()
         probs = torch.softmax(logits / self.temperature, dim=-1)
@@ -258,7 +268,7 @@ class EpisodeRunner:
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
             answer = self._goal_answer(last)
-            actions, p_stop = self._choose(logits, generators, None if answer is None else answer[0])
+            actions, p_stop = self._choose(logits, generators, answer)
             self.timing["policy"] += time.perf_counter() - t0
             if recorded is not None:
                 for k in rows:
