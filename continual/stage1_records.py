@@ -52,7 +52,15 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
                    train: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The record of one evaluation (`EvalResult.to_json()`), with the training facts of `train` (a
     `train_policy.py` summary.json or a DAgger round's result.json: steps, seconds, final BC loss, frames; or a
-    committed record's summary.json, whose `train` block is taken as it is) when given."""
+    committed record's summary.json, whose `train` block is taken as it is) when given. A `house_range` that
+    is not one of the evaluation's ranges, or that differs from the one the evaluation names, is a one-line
+    `ValueError` (a typo would file the record under the wrong houses)."""
+    from agents.evaluation.episodes import EVAL_HOUSE_RANGES
+
+    if house_range not in EVAL_HOUSE_RANGES:
+        raise ValueError(f"house range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
+    if evaluation.get("house_range", house_range) != house_range:
+        raise ValueError(f"the evaluation was played in {evaluation['house_range']!r} houses, not {house_range!r}")
     episodes = evaluation["episodes"]
     n = len(episodes)
     counts = outcomes(episodes)

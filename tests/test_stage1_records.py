@@ -63,6 +63,10 @@ def test_outcomes_and_summary_and_files(tmp_path):
     assert len(json.loads((tmp_path / "r1" / "episodes.json").read_text())) == 8
     [read] = read_stage1_records(tmp_path)
     assert read["record"] == "r1" and read["sr"] == 37.5
+    with pytest.raises(ValueError, match="house range must be one of"):
+        stage1_summary(ev, arch="bev", setting="test", seed=0, house_range="evel", train=train)
+    with pytest.raises(ValueError, match="played in 'val' houses, not 'eval'"):
+        stage1_summary({**ev, "house_range": "val"}, arch="bev", setting="test", seed=0, house_range="eval")
     with pytest.raises(ValueError, match="lacks sr_ci95"):
         write_stage1_record(tmp_path / "r2", {k: 0 for k in REQUIRED if k != "sr_ci95"}, ev, "x")
 
