@@ -139,15 +139,16 @@ def on_policy_stats(records, trajectories: Sequence[TensorDict]) -> dict:
 def collect_on_policy(policy, backbones, episodes: Sequence[Episode], *, split: str, preset: str,
                       labels: OnPolicyLabels, expert: str, max_steps: int, workers: int = 1, seed: int = 0,
                       library: str | None = None, image_size: int | None = None, batch_envs: int = 4,
-                      progress: bool = True, desc: str = "dagger") -> Rollout:
+                      progress: bool = True, desc: str = "dagger", recolor_objects: float = 0.0) -> Rollout:
     """Roll `policy` out (greedy) on train-house `episodes`, recording every step's inputs with the expert's
     label (a `Rollout`: episode records, trajectories in episode order, seconds, timing). Same rollout code as
-    evaluation."""
+    evaluation. `recolor_objects`: each object of the houses gets random part colours with this probability."""
     check_compatible(policy, backbones, max_steps)  # rollout_episodes puts the policy in eval mode itself
     return rollout_episodes(policy, backbones, episodes, split=split, preset=preset, workers=workers,
                             max_steps=max_steps, seed=seed, library=library, progress=progress,
                             image_size=int(image_size or get_preset(preset).image_size), batch_envs=batch_envs,
-                            house_range="train", labels=labels, expert=expert, desc=desc)
+                            house_range="train", labels=labels, expert=expert, desc=desc,
+                            recolor_objects=recolor_objects)
 
 
 # ---------------------------------------------------------------------------------------------- rounds
@@ -189,6 +190,10 @@ class DaggerConfig(DecodingOptions, EvalOptions, TrainOptions, DataOptions, _Dag
     """roll out in the train houses of this preset that --preset's demonstrations never visited (e.g.
     small_x3 beside small: its 240 further train houses), training still on --preset's demonstrations;
     None: in --preset's own train houses"""
+    rollout_recolor: float = 0.0
+    """probability that an object of the rollout houses gets random part colours (seeded per house and
+    object): domain randomisation of the on-policy states, so that the policy cannot lean on the colours of
+    the few train furniture models; 0: the houses as the demonstrations saw them"""
 
     def identity(self) -> dict:
         """What a resumed folder must share (worker counts, the output folder, the number of rounds and the
@@ -212,6 +217,8 @@ def _check(cfg: DaggerConfig) -> None:
         raise DaggerError(f"eval_house_range must be one of {', '.join(UNSEEN_HOUSE_RANGES)} "
                           f"(got {cfg.eval_house_range!r})")
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
+    if not 0.0 <= float(cfg.rollout_recolor) <= 1.0:
+        raise DaggerError(f"rollout_recolor must be in [0, 1] (got {cfg.rollout_recolor})")
     check_decoding(**cfg.decoding_kwargs())
     if cfg.rollout_preset is not None:
         own, other = get_preset(cfg.preset), get_preset(cfg.rollout_preset)
@@ -248,7 +255,8 @@ def _prepare_dir(cfg: DaggerConfig) -> Path:
             stored = json.loads(config_path.read_text())
         except json.JSONDecodeError:
             raise DaggerError(f"{config_path} is corrupt; choose another --out") from None
-        stored = {**DecodingOptions().decoding_kwargs(), **stored}  # folders from before the decoding options
+        # folders from before the decoding options or rollout_recolor
+        stored = {**DecodingOptions().decoding_kwargs(), "rollout_recolor": 0.0, **stored}
         ident = cfg.identity()
         if {k: stored.get(k) for k in ident} != ident:  # a folder written before `rounds` left the identity has it
             diff = next(k for k in ident if stored.get(k) != ident[k])
@@ -299,7 +307,8 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
             records, trajectories, seconds, _ = collect_on_policy(
                 policy, backbones, episodes, split=cfg.split, preset=cfg.preset, labels=labels,
                 expert=cfg.demo_expert, max_steps=max_steps, workers=cfg.collect_workers, seed=cfg.seed + r,
-                library=cfg.library, progress=progress, desc=f"dagger round {r}: collect")
+                library=cfg.library, progress=progress, desc=f"dagger round {r}: collect",
+                recolor_objects=cfg.rollout_recolor)
             stats = {**on_policy_stats(records, trajectories), "seconds": round(seconds, 1)}
             write_feature_cache(on_policy_pieces(trajectories, r), cache_dir,
                                 backbone=backbone_id(backbones), with_bev=with_bev,

@@ -199,6 +199,24 @@ def test_worker_processes_return_the_same_trajectories(backbones):
             assert torch.equal(a[key], b[key]), key
 
 
+def test_rollout_recolor_gives_the_collection_houses_random_colours(backbones):
+    """`recolor_objects` reaches the envs the policy is rolled out in: the same walk in the same house, with
+    every object recoloured, records other RGB features (same actions, same depth), without changing the
+    house itself."""
+    torch.manual_seed(1)
+    policy = make_policy("rnn", TINY_POLICY).eval()
+    with torch.no_grad():
+        policy.decoder.head.bias[STOP] = -30.0  # walks for max_steps
+    episodes = get_episodes("hm3d", 1, "train", "tiny", library="procedural")[:1]
+    runs = [collect_on_policy(policy, backbones, episodes, split="hm3d", preset="tiny", labels=OnPolicyLabels(beta=1.0),
+                              expert="shortest", max_steps=8, library="procedural", progress=False,
+                              recolor_objects=p) for p in (0.0, 1.0)]
+    (plain,), (recoloured,) = (run.trajectories for run in runs)
+    assert torch.equal(plain["action"], recoloured["action"])  # the expert leads (beta 1): the same walk
+    assert torch.equal(plain["depth_feat"], recoloured["depth_feat"])  # the same geometry
+    assert not torch.allclose(plain["rgb_feat"], recoloured["rgb_feat"])  # other colours
+
+
 def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones, tiny_demo_root, tmp_path,
                                                                       monkeypatch):
     from agents.backbones import save_backbones
@@ -247,7 +265,8 @@ def test_run_dagger_trains_evaluates_resumes_and_refuses_other_configs(backbones
     config_path.write_text(json.dumps({k: v for k, v in stored.items() if k not in cfg.decoding_kwargs()}))
     assert _prepare_dir(DaggerConfig(**{**cfg.__dict__, "decoding": "greedy"})) == tmp_path / "run"
     # bad decoding options are one line before any work: a stop gate needs the goal detector of goal cues
-    for bad, message in (({"decoding": "beam"}, "decoding must be"), ({"stop_gate": 0.3}, "needs a policy with goal")):
+    for bad, message in (({"decoding": "beam"}, "decoding must be"), ({"stop_gate": 0.3}, "needs a policy with goal"),
+                         ({"rollout_recolor": 1.5}, r"rollout_recolor must be in \[0, 1\]")):
         with pytest.raises(ValueError, match=message):
             run_dagger(DaggerConfig(**{**cfg.__dict__, **bad, "out": str(tmp_path / "other")}), progress=False)
     assert not (tmp_path / "other").exists()

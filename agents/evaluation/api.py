@@ -112,10 +112,13 @@ def rollout_episodes(
     image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
     temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0, stop_distance: float = 0.0,
     labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
+    recolor_objects: float = 0.0,
 ) -> Rollout:
     """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
     `labels` is given, the wall seconds and where the workers' time went (`Rollout`). `evaluate_policy` and
-    the on-policy collection of `agents.dagger` both go through here, so they roll out identically."""
+    the on-policy collection of `agents.dagger` both go through here, so they roll out identically.
+    `recolor_objects`: each object of the houses gets random part colours with this probability (the env's
+    domain randomisation; DAgger's `rollout_recolor`)."""
     from tqdm import tqdm
 
     seeds = [episode_seed(seed, e.episode_id) for e in episodes]
@@ -128,7 +131,8 @@ def rollout_episodes(
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
                          decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
-                         stop_gate=stop_gate, stop_distance=stop_distance, labels=labels, expert=expert)
+                         stop_gate=stop_gate, stop_distance=stop_distance, labels=labels, expert=expert,
+                         recolor_objects=recolor_objects)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)
     start = time.perf_counter()

@@ -106,7 +106,7 @@ class EpisodeRunner:
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
                  decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
                  stop_gate: float = 0.0, stop_distance: float = 0.0, labels: StepLabels | None = None,
-                 expert: str = "shortest"):
+                 expert: str = "shortest", recolor_objects: float = 0.0):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -135,7 +135,8 @@ class EpisodeRunner:
         self.timing: dict[str, float] = defaultdict(float)  # seconds per TIMING_PHASES entry + "other", "total"
         self.envs = [gym.make(ENV_ID, split=split, preset=preset, house_range=house_range, episodes_path=episodes_path,
                               image_size=image_size, library=library, expert_observation=self.needs_expert,
-                              expert=expert, max_episode_steps=max_steps) for _ in range(batch_envs)]
+                              expert=expert, max_episode_steps=max_steps, recolor_objects=recolor_objects)
+                     for _ in range(batch_envs)]
 
     def close(self) -> None:
         for env in self.envs:
