@@ -128,14 +128,22 @@ def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:
     return read_records(root)
 
 
-def format_stage1_table(records: Sequence[Mapping[str, Any]]) -> str:
-    """The markdown table README shows for the records (one row each, sorted by house range, arch, setting,
-    seed): SR with its 95 % interval, SPL, outcomes, final BC loss, episodes."""
+README_HOUSE_RANGES = ("eval",)
+"""README shows the benchmark's numbers (eval houses); the selection runs (val, val_unseen, train) are in
+benchmarks/stage1/README.md with the rest"""
+RECORDS_INDEX = "README.md"
+"""the generated index of every record, in the records folder"""
+
+
+def format_stage1_table(records: Sequence[Mapping[str, Any]], house_ranges: Sequence[str] | None = None) -> str:
+    """The markdown table of the records (one row each, sorted by house range, arch, setting, seed): SR with its
+    95 % interval, SPL, outcomes, final BC loss, episodes; only those of `house_ranges` when given."""
     header = ("| arch | setting | seed | houses | episodes | SR (95 % CI) | SPL | success / false stop / time-out "
               "| final BC loss | record |\n|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     order = {"eval": 0, "val_unseen": 1, "val": 2, "train": 3}
-    for r in sorted(records, key=lambda r: (order.get(r["house_range"], 4), r["arch"], r["setting"], r["seed"])):
+    chosen = [r for r in records if house_ranges is None or r["house_range"] in house_ranges]
+    for r in sorted(chosen, key=lambda r: (order.get(r["house_range"], 4), r["arch"], r["setting"], r["seed"])):
         o = r.get("outcomes", {})
         loss = (r.get("train") or {}).get("final_bc_loss")
         low, high = r["sr_ci95"]
@@ -157,3 +165,23 @@ def readme_stage1_table(readme: str) -> str:
 
 def replace_readme_stage1_table(readme: str, table: str) -> str:
     return replace_generated_block(readme, TABLE_BLOCK, table)
+
+
+def records_index(records: Sequence[Mapping[str, Any]]) -> str:
+    """benchmarks/stage1/README.md: what a record is, how one is made, and the table of all of them."""
+    return "\n".join([
+        "# Stage-1 records",
+        "",
+        "One folder per stage-1 measurement: `summary.json` (arch, setting, seed, split, preset, house range, "
+        "episodes, SR, SPL, its 95 % Wilson interval, outcomes, the final BC loss), `episodes.json` (per-episode "
+        "results), `command.txt` (the commands that made it) and, for the policies README quotes, `policy.pt`. "
+        "A record is made by `python scripts/record_stage1.py` from an evaluation; this file and README's "
+        "table (eval houses only) by `python scripts/stage1_table.py --write`. Houses: `eval` is the benchmark; "
+        "`val` (unseen houses, train furniture models) and `val_unseen` (unseen houses, the eval houses' "
+        "furniture models) are where settings were chosen; `train` shows fitting.",
+        "",
+        f"<!-- {TABLE_BLOCK}:start -->",
+        format_stage1_table(records),
+        f"<!-- {TABLE_BLOCK}:end -->",
+        "",
+    ])

@@ -1,9 +1,9 @@
 """README's stage-1 table, generated from the committed records under benchmarks/stage1/.
 
-    python scripts/stage1_table.py            # print the table
-    python scripts/stage1_table.py --write    # replace the table between README's stage1-table markers
+    python scripts/stage1_table.py            # print the table of every record
+    python scripts/stage1_table.py --write    # README's table (eval houses) and benchmarks/stage1/README.md
 
-tests/test_stage1_records.py checks that README's table equals the generated one.
+tests/test_stage1_records.py checks that both equal the generated ones.
 """
 
 from __future__ import annotations
@@ -23,17 +23,27 @@ class Args:
     readme: Path = Path("README.md")
     """README whose table --write replaces"""
     write: bool = False
-    """replace README's table instead of printing it"""
+    """replace README's table (eval-house records) and write the records folder's README.md (all of them)
+    instead of printing"""
 
 
 def main(args: Args) -> None:
-    from continual.stage1_records import format_stage1_table, read_stage1_records, replace_readme_stage1_table
+    from continual.stage1_records import (
+        README_HOUSE_RANGES,
+        RECORDS_INDEX,
+        format_stage1_table,
+        read_stage1_records,
+        records_index,
+        replace_readme_stage1_table,
+    )
 
-    table = format_stage1_table(read_stage1_records(args.records))
+    records = read_stage1_records(args.records)
     if args.write:
+        table = format_stage1_table(records, README_HOUSE_RANGES)
         args.readme.write_text(replace_readme_stage1_table(args.readme.read_text(), table))
+        (args.records / RECORDS_INDEX).write_text(records_index(records))
     else:
-        print(table)
+        print(format_stage1_table(records))
 
 
 if __name__ == "__main__":

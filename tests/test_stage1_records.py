@@ -90,12 +90,24 @@ def test_the_evaluation_and_training_of_each_kind_of_file():
 
 
 def test_readme_stage1_table_is_the_generated_one():
-    """README quotes the committed records: its table must be what scripts/stage1_table.py generates."""
+    """README quotes the committed records of eval houses, the records folder's README.md all of them: both
+    must be what scripts/stage1_table.py generates."""
     from pathlib import Path
 
-    from continual.stage1_records import format_stage1_table, readme_stage1_table
+    from continual.stage1_records import (
+        README_HOUSE_RANGES,
+        RECORDS_INDEX,
+        format_stage1_table,
+        readme_stage1_table,
+        records_index,
+    )
 
     root = Path(__file__).resolve().parent.parent
     records = read_stage1_records(root / "benchmarks" / "stage1")
-    assert readme_stage1_table((root / "README.md").read_text()) == format_stage1_table(records), (
+    readme_table = readme_stage1_table((root / "README.md").read_text())
+    assert readme_table == format_stage1_table(records, README_HOUSE_RANGES), (
         "README's stage-1 table is stale: python scripts/stage1_table.py --write")
+    assert "| val |" not in readme_table and "| eval |" in readme_table
+    assert (root / "benchmarks" / "stage1" / RECORDS_INDEX).read_text() == records_index(records), (
+        "benchmarks/stage1/README.md is stale: python scripts/stage1_table.py --write")
+    assert records_index(records).count("\n| ") == len(records) + 1  # header + one row per record
