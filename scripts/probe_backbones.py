@@ -36,6 +36,9 @@ class Args:
     detectors: tuple[Path, ...] = ()
     """instead of probing: score the fitted goal detector of each backbones folder, without refitting, on the
     val frames (train furniture models) and the eval frames (unseen models)"""
+    zero_shot: bool = False
+    """instead of probing: score EfficientNet-Lite0's ImageNet classes that name each goal as a detector,
+    without fitting, on the val and eval frames"""
     threads: int = 1
     """torch threads"""
     json: bool = False
@@ -45,12 +48,14 @@ class Args:
 def main(args: Args) -> None:
     import torch
 
-    from agents.probe import probe_backbones, score_detectors
+    from agents.probe import probe_backbones, score_detectors, score_zero_shot
 
     torch.set_num_threads(args.threads)
-    if args.detectors:
-        results = score_detectors(list(args.detectors), args.preset, frames=args.frames, cache_dir=args.cache_dir,
-                                  seed=args.seed)
+    if args.detectors or args.zero_shot:
+        results = (score_zero_shot(args.preset, frames=args.frames, cache_dir=args.cache_dir, seed=args.seed)
+                   if args.zero_shot else
+                   score_detectors(list(args.detectors), args.preset, frames=args.frames, cache_dir=args.cache_dir,
+                                   seed=args.seed))
         if args.json:
             print(json.dumps(results, indent=1))
         for name, r in results.items() if not args.json else ():
