@@ -18,7 +18,6 @@ from agents.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPol
 from agents.bc import load_policy, save_policy
 from agents.evaluation import EvalResult, EvaluationError, evaluate_policy, format_table
 from agents.evaluation.episodes import resolve_stages
-from agents.evaluation.workers import partition
 from agents.policy import PolicyConfig
 from agents.registry import make_policy
 from cnav_sapien.constants import STOP
@@ -50,7 +49,6 @@ def test_resolve_stages():
         resolve_stages("hm3d", ["sink"], None)
     with pytest.raises(EvaluationError, match="not introduced by stages"):
         resolve_stages("hm3d", ["sofa"], [1])
-    assert [list(r) for r in partition(5, 2)] == [[0, 1], [2, 3, 4]]
 
 
 def test_policy_evaluation_metrics_are_sane(backbones, tmp_path):
@@ -170,6 +168,29 @@ def test_workers_equal_one_worker(backbones):
     two = evaluate_policy(policy, backbones, workers=2, **kwargs)
     assert [e.to_json() for e in one.episodes] == [e.to_json() for e in two.episodes]
     assert one.per_category == two.per_category
+
+
+def test_workers_take_groups_from_a_shared_queue_as_they_finish():
+    """A worker plays the groups the queue hands it, in that order, until the "no more" marker: a worker
+    with long groups takes fewer, instead of a fixed block each."""
+    import queue
+
+    from agents.evaluation.rollout import run_groups
+
+    class Runner:
+        trajectories: list = []
+
+        def run_group(self, indices, episodes, seeds):
+            return [f"record {i}" for i in indices]
+
+    todo = queue.Queue()
+    for g in (2, 0, None, 1):
+        todo.put(g)
+    played = []
+    run_groups(Runner(), iter(todo.get, None), [[0, 1], [2, 3], [4]], list(range(5)), [0] * 5,
+               lambda i, record, traj: played.append((i, record, traj)))
+    assert played == [(4, "record 4", None), (0, "record 0", None), (1, "record 1", None)]
+    assert todo.get() == 1  # what this worker left is there for the next one
 
 
 def test_sampled_decoding_is_seeded_per_episode(backbones):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -325,10 +325,12 @@ def stack_steps(steps: list[dict]) -> TensorDict:
     return TensorDict({key: torch.stack([s[key] for s in steps]) for key in steps[0]}, batch_size=[len(steps)])
 
 
-def run_groups(runner: EpisodeRunner, groups: Sequence[Sequence[int]], episodes: Sequence[Episode],
-                seeds: Sequence[int], emit) -> None:
-    """Play the groups; `emit(i, record, trajectory)` per episode (trajectory None unless recording)."""
-    for group in groups:
+def run_groups(runner: EpisodeRunner, order: Iterable[int], groups: Sequence[Sequence[int]],
+               episodes: Sequence[Episode], seeds: Sequence[int], emit) -> None:
+    """Play the groups whose indices `order` yields (a worker: as it takes them from the shared queue);
+    `emit(i, record, trajectory)` per episode (trajectory None unless recording)."""
+    for g in order:
+        group = groups[g]
         records = runner.run_group(group, [episodes[i] for i in group], [seeds[i] for i in group])
         trajectories = runner.trajectories or [None] * len(records)
         for i, record, trajectory in zip(group, records, trajectories, strict=True):
@@ -360,7 +362,7 @@ def run_here(policy, backbones, runner_kwargs, groups, episodes, seeds, bar
         bar.update(1)
 
     try:
-        run_groups(runner, groups, episodes, seeds, emit)
+        run_groups(runner, range(len(groups)), groups, episodes, seeds, emit)
     finally:
         runner.close()
         torch.set_num_threads(threads)

@@ -1,5 +1,11 @@
-"""The worker pool: policies and backbones as picklable specs, groups of episodes dealt to spawned processes in
-contiguous blocks (one torch thread each), records and recorded trajectories sent back through a queue."""
+"""The worker pool: policies and backbones as picklable specs, groups of episodes taken by spawned processes (one
+torch thread each) from a shared queue as each finishes its last one, records and recorded trajectories sent
+back through a queue.
+
+Why a queue and not blocks dealt up front: a group's length is unknown until it is played (a time-out is 500
+steps, a quick success 30), so fixed blocks left one worker idle for minutes at the end of an evaluation (17 %
+of the worker-seconds of a 75-episode run). Results do not depend on which worker plays a group: every group
+starts from a fresh policy state with per-episode seeds."""
 
 from __future__ import annotations
 
@@ -69,7 +75,7 @@ def build_backbones(spec: Mapping[str, Any] | None):
     return spec["backbones"]
 
 
-def _worker(rank: int, task: dict[str, Any], results) -> None:
+def _worker(rank: int, task: dict[str, Any], todo, results) -> None:
     os.environ["LP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
     runner = None
@@ -78,7 +84,7 @@ def _worker(rank: int, task: dict[str, Any], results) -> None:
         backbones = build_backbones(task["backbones"])
         runner = EpisodeRunner(policy, backbones, **task["runner"])
         # trajectories travel as numpy arrays (pickled through the pipe, no shared-memory file handles)
-        run_groups(runner, task["groups"], task["episodes"], task["seeds"],
+        run_groups(runner, iter(todo.get, None), task["groups"], task["episodes"], task["seeds"],
                     lambda i, record, traj: results.put(("episode", rank, i, (record.to_json(), None if traj is None
                                                          else {k: v.numpy() for k, v in traj.items()}))))
         results.put(("done", rank, None, dict(runner.timing)))
@@ -89,11 +95,6 @@ def _worker(rank: int, task: dict[str, Any], results) -> None:
             runner.close()
 
 
-def partition(n_groups: int, workers: int) -> list[range]:
-    """Contiguous blocks of group indices, one per worker (sizes differ by at most one)."""
-    return [range(w * n_groups // workers, (w + 1) * n_groups // workers) for w in range(workers)]
-
-
 def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
                 ) -> tuple[dict[int, EpisodeRecord], dict[int, TensorDict], dict[str, float]]:
     """Play `groups` on `workers` spawned processes: records and trajectories by episode index, and the
@@ -101,12 +102,15 @@ def run_workers(workers: int, groups: list[list[int]], task: dict[str, Any], bar
     import torch.multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    results = ctx.Queue()
-    blocks = [b for b in partition(len(groups), workers) if len(b)]
+    results, todo = ctx.Queue(), ctx.Queue()
+    n_procs = min(workers, len(groups))
+    for g in range(len(groups)):
+        todo.put(g)
+    for _ in range(n_procs):
+        todo.put(None)  # one "no more groups" per worker
     procs = []
-    for rank, block in enumerate(blocks):
-        p = ctx.Process(target=_worker, args=(rank, {**task, "groups": [groups[g] for g in block]}, results),
-                        daemon=True)
+    for rank in range(n_procs):
+        p = ctx.Process(target=_worker, args=(rank, {**task, "groups": groups}, todo, results), daemon=True)
         p.start()
         procs.append(p)
     records: dict[int, EpisodeRecord] = {}
