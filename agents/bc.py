@@ -13,7 +13,9 @@ their first 10 % instead (a 300-step test run would otherwise never reach lr).
 
 from __future__ import annotations
 
+import collections
 import copy
+import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -30,6 +32,10 @@ from .policy import NavPolicy, PolicyConfig
 from .registry import check_arch, make_policy
 
 CHECKPOINT_FORMAT = "cnav-policy/1"
+FINAL_MEAN_SHARE = 0.05
+"""`train_bc`'s "final_mean": the mean over this share of the last steps (at least one)"""
+BAR_SMOOTHING = 0.98
+"""the progress bar's loss: an exponential running mean with this weight on the past"""
 ExtraLoss = Callable[[NavPolicy, Mapping[str, torch.Tensor], dict], tuple[torch.Tensor, dict[str, float]]]
 
 
@@ -191,8 +197,11 @@ def train_bc(
     steps and after the last; the weights with the lowest value are restored at the end. Why: on a few
     hundred demonstrations the training loss keeps falling while the policy memorises its houses; a held-out
     loss turns up when that starts.
-    Returns {"steps", "seconds", "steps_per_second", "final": last logs, "history": [logs ...]} and, with
-    `validate`, "validation": [{"step", "val_loss"} ...] and "best_step".
+    Returns {"steps", "seconds", "steps_per_second", "final": last logs, "final_mean": the mean BC loss and
+    loss over the last `FINAL_MEAN_SHARE` of the steps, "history": [logs ...]} and, with `validate`,
+    "validation": [{"step", "val_loss"} ...] and "best_step". The bar shows a running mean (`BAR_SMOOTHING`).
+    Why both: one batch's loss swings with its trajectories' lengths (length buckets), so a last-batch number
+    says little about how far training fitted its data.
     """
     if steps is None:
         if epochs is None:
@@ -209,6 +218,9 @@ def train_bc(
     bar = tqdm(total=steps, desc=f"bc {policy.arch}", disable=not progress)
     validation: list[dict[str, float]] = []
     best: tuple[float, int, dict] | None = None
+    tail = max(1, math.ceil(steps * FINAL_MEAN_SHARE))
+    last_losses: collections.deque = collections.deque(maxlen=tail)
+    running: float | None = None
     for step, batch in enumerate(_batches(dataloader_fn, steps), start=1):
         batch = _to_device(batch, device)
         out = policy(batch)
@@ -230,9 +242,11 @@ def train_bc(
         optimizer.step()
         scheduler.step()
         logs["lr"] = scheduler.get_last_lr()[0]
+        last_losses.append((logs["bc_loss"], logs["loss"]))
+        running = logs["loss"] if running is None else BAR_SMOOTHING * running + (1 - BAR_SMOOTHING) * logs["loss"]
         bar.update(1)
         if step % log_every == 0 or step == steps:
-            bar.set_postfix(loss=f"{logs['loss']:.3f}")
+            bar.set_postfix(loss=f"{running:.3f}")
             history.append({"step": step, **logs})
             if on_log is not None:
                 on_log(history[-1])
@@ -240,12 +254,14 @@ def train_bc(
             val_loss = float(validate(policy))
             policy.train()
             validation.append({"step": step, "val_loss": val_loss})
-            bar.set_postfix(loss=f"{logs['loss']:.3f}", val=f"{val_loss:.3f}")
+            bar.set_postfix(loss=f"{running:.3f}", val=f"{val_loss:.3f}")
             if best is None or val_loss < best[0]:
                 best = (val_loss, step, copy.deepcopy(policy.state_dict()))
     bar.close()
     seconds = time.perf_counter() - start
     out = {"steps": steps, "seconds": seconds, "steps_per_second": steps / max(seconds, 1e-9), "final": logs,
+           "final_mean": {"bc_loss": sum(b for b, _ in last_losses) / len(last_losses),
+                          "loss": sum(t for _, t in last_losses) / len(last_losses), "steps": len(last_losses)},
            "history": history}
     if best is not None:
         policy.load_state_dict(best[2])

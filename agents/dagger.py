@@ -328,6 +328,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
                    "train_seconds": round(log["seconds"], 1),
                    "train_frames": data.frames(), "train_trajectories": len(data),
                    "train_final": {k: v for k, v in log["final"].items() if k != "lr"},
+                   "train_final_mean": log["final_mean"],
                    "evaluation": result.to_json()}
         atomic_write_bytes(round_dir / "result.json", json.dumps(summary, indent=1).encode())
         atomic_write_bytes(round_dir / "done.json", b"{}")

@@ -141,6 +141,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "stop_gate": cfg.stop_gate, "stop_distance": cfg.stop_distance,
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
+               "train_final_mean": log["final_mean"],  # the same over the last steps: less noisy
                "train_frames": data.frames(), "trajectories": len(data),
                "results": {name: r.to_json() for name, r in rows.items()}}
     if validate is not None:

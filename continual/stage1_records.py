@@ -84,7 +84,9 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
     elif train is not None:
         final = train.get("train_final", {})
         summary["train"] = {"steps": train.get("train_steps"), "seconds": train.get("train_seconds"),
-                            "final_bc_loss": final.get("bc_loss"), "frames": train.get("train_frames"),
+                            "final_bc_loss": final.get("bc_loss"),
+                            "final_bc_loss_mean": train.get("train_final_mean", {}).get("bc_loss"),
+                            "frames": train.get("train_frames"),
                             "trajectories": train.get("trajectories", train.get("train_trajectories")),
                             "policy_overrides": train.get("policy_overrides")}
     summary.update(extra or {})

@@ -109,6 +109,12 @@ def test_extra_loss_hook_and_logs():
     assert result["steps"] == 5 and len(seen) == 5
     assert {"bc_loss", "penalty", "loss", "lr"} <= set(result["final"])
     assert result["final"]["loss"] == pytest.approx(result["final"]["bc_loss"] + 0.1 * result["final"]["penalty"])
+    # the mean over the last 5 % of the steps (here one step: the last one), less noisy than one batch
+    assert result["final_mean"] == {"bc_loss": pytest.approx(result["final"]["bc_loss"]),
+                                    "loss": pytest.approx(result["final"]["loss"]), "steps": 1}
+    longer = train_bc(policy, lambda: data, epochs=40, progress=False, log_every=1, on_log=(logged := []).append)
+    assert longer["final_mean"]["steps"] == 2
+    assert longer["final_mean"]["bc_loss"] == pytest.approx(sum(r["bc_loss"] for r in logged[-2:]) / 2)
 
 
 def test_progress_targets_by_hand():
