@@ -3,6 +3,7 @@
     python scripts/probe_backbones.py --json > benchmarks/probe/probe.json
     python scripts/probe_backbones.py --clip-checkpoint /path/open_clip_model.safetensors
     python scripts/probe_backbones.py --detectors assets/backbones_efficientnet   # fitted goal detectors, as is
+    python scripts/probe_backbones.py --zero-shot --json > benchmarks/probe/zero_shot.json   # ImageNet classes
 
 Fitted on frames of val houses (train furniture models), scored on frames of eval houses (unseen models);
 see agents/probe.py. Prints one line per backbone (mean AUROC, dimensions), or the whole JSON with --json.
