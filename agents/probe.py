@@ -140,15 +140,25 @@ def detector_auroc(backbones, detector, frames: Mapping[str, torch.Tensor]) -> d
     probe's labels. No refit: it measures the detector as the policies use it, so the same detector scored on
     val houses (train furniture models) and eval houses (unseen models) shows how much of its recognition
     carries over to unseen models."""
-    from sklearn.metrics import roc_auc_score
 
     def visible_logits(rgb, depth):
         return {"visible": detector.logits(*backbones.encode_frames(rgb, depth))["visible"]}
 
     scores = encode_all(visible_logits, frames, batch_size=256, desc="detector")["visible"]
-    labels = probe_labels(frames)
-    return {name: round(float(roc_auc_score(labels[:, c], scores[:, c])), 4) for c, name in enumerate(CATEGORIES)
-            if min(labels[:, c].sum(), (~labels[:, c]).sum()) >= MIN_POSITIVES}
+    return scores_auroc(probe_labels(frames), {name: scores[:, c] for c, name in enumerate(CATEGORIES)})
+
+
+def scores_auroc(labels: np.ndarray, scores: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """ROC AUC of unfitted per-category scores ({category: [N]}) against the probe's labels [N, categories],
+    for the categories with at least `MIN_POSITIVES` positives and negatives."""
+    from sklearn.metrics import roc_auc_score
+
+    out = {}
+    for name, score in scores.items():
+        y = labels[:, CATEGORIES.index(name)]
+        if min(y.sum(), (~y).sum()) >= MIN_POSITIVES:
+            out[name] = round(float(roc_auc_score(y, score)), 4)
+    return out
 
 
 def score_detectors(backbones_dirs: list[Path], preset: str = "small", *, frames: int = 2800,
@@ -209,8 +219,6 @@ def score_zero_shot(preset: str = "small", *, frames: int = 2800, cache_dir: Pat
 
     Why: CLIP agents get goal relevance from text without fitting to the train furniture models; if the
     ImageNet head named our rendered furniture well, it would be a detector that cannot overfit them."""
-    from sklearn.metrics import roc_auc_score
-
     from cnav_sapien.assets import data_root
 
     from .efficientnet import imagenet_normalise, load_efficientnet_lite0
@@ -228,10 +236,7 @@ def score_zero_shot(preset: str = "small", *, frames: int = 2800, cache_dir: Pat
         f = load_or_render_probe_frames(preset, r, frames, cache_dir / f"{preset}_{r}_{frames}.pt", seed=seed)
         scores = zero_shot_scores(torch.from_numpy(encode_all(log_probs, f, desc=f"classes {r}")["log_probs"]),
                                   classes)
-        labels = probe_labels(f)
-        per_cat = {c: round(float(roc_auc_score(labels[:, CATEGORIES.index(c)], s)), 4) for c, s in scores.items()
-                   if min(labels[:, CATEGORIES.index(c)].sum(), (~labels[:, CATEGORIES.index(c)]).sum())
-                   >= MIN_POSITIVES}
+        per_cat = scores_auroc(probe_labels(f), scores)
         entry[r] = {"mean_auroc": round(float(np.mean(list(per_cat.values()))), 4), "per_category": per_cat}
         entry["frames"][r] = len(f["rgb"])
     return {"imagenet_classes": entry}

@@ -66,3 +66,14 @@ def test_imagenet_goal_classes_name_every_stage_one_goal_and_score_by_their_prob
     assert scores["bed"][0] > scores["bed"][1]
     expected = math.log(math.exp(5.0) + len(classes["bed"]) - 1) - math.log(math.exp(5.0) + 999)
     assert abs(scores["bed"][0] - expected) < 1e-4
+
+
+def test_unfitted_scores_are_scored_only_where_a_category_has_enough_examples():
+    from agents.probe import scores_auroc
+
+    y = np.zeros((40, NUM_CATEGORIES), dtype=bool)
+    y[:20, 0] = True  # category 0: 20 positives, 20 negatives
+    y[:3, 1] = True   # category 1: too few positives
+    score = np.arange(40, 0, -1).astype(float)  # ranks every positive of category 0 first
+    got = scores_auroc(y, {CATEGORIES[0]: score, CATEGORIES[1]: score, CATEGORIES[2]: -score})
+    assert got == {CATEGORIES[0]: 1.0}
