@@ -8,6 +8,7 @@ import torch
 
 from agents.hyperparams import PAPER
 from agents.policy import NavPolicy
+from agents.weight_average import WeightAverageError, average_state_dicts
 
 from .base import StageData, Strategy, StrategyError
 
@@ -16,19 +17,12 @@ def merge_state_dicts(current: dict[str, torch.Tensor], previous: dict[str, torc
                       current_weight: float = PAPER.merge_current, previous_weight: float = PAPER.merge_previous
                       ) -> dict[str, torch.Tensor]:
     """`current_weight * current + previous_weight * previous` for every floating-point entry (computed in
-    float32 at least, cast back); integer and boolean entries keep the current value."""
-    if set(current) != set(previous):
-        diff = sorted(set(current) ^ set(previous))
-        raise StrategyError(f"cannot merge state dicts with different keys (e.g. {diff[:3]})")
-    merged = {}
-    for key, value in current.items():
-        if not value.is_floating_point():
-            merged[key] = value
-            continue
-        dtype = torch.promote_types(value.dtype, torch.float32)
-        mixed = current_weight * value.to(dtype) + previous_weight * previous[key].to(value.device, dtype)
-        merged[key] = mixed.to(value.dtype)
-    return merged
+    float32 at least, cast back); integer and boolean entries keep the current value. The arithmetic is
+    `agents.weight_average.average_state_dicts` (the stage-1 model soups use it too)."""
+    try:
+        return average_state_dicts([current, previous], [current_weight, previous_weight])
+    except WeightAverageError as e:
+        raise StrategyError(f"merge: {e}") from None
 
 
 class MergeStrategy(Strategy):
