@@ -1,4 +1,5 @@
-"""Benchmarks of the simulator: env steps vs the raw SAPIEN render loop of the same scene and camera.
+"""Benchmarks of the simulator: env steps vs the raw SAPIEN render loop of the same scene and camera, and
+the raw loop with and without frustum culling.
 
 Why both in one process: the ratio env / raw isolates the env's own overhead (motion, collision checks,
 metrics, observation packing) from the renderer's speed, which depends on the machine.
@@ -12,6 +13,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
+from .envs.culling import FrustumCuller
 from .libraries import get_library
 from .scenes.spec import SceneSpec
 
@@ -23,22 +25,28 @@ def faces_in_scene(spec: SceneSpec) -> int:
     return 12 * boxes + sum(library.info(o.model_id).faces for o in spec.objects)
 
 
-def raw_render_rate(env, steps: int) -> float:
-    """Frames/s of update_render + take_picture + reading colour and depth on the env's own camera."""
+def raw_render_rate(env, steps: int, *, culled: bool = True) -> float:
+    """Frames/s of update_render + take_picture + reading colour and depth on the env's own camera; `culled`
+    (default) leaves out the furniture outside the view as the env does (`cnav_sapien.envs.culling`), so the
+    env / raw ratio measures the env's own overhead and not the culling's gain."""
     base = env.unwrapped
     sapien_scene = base.scene.sub_scenes[0]
     camera = base._sensors["head"].camera._render_cameras[0]
     names = ["Color", "PositionSegmentation"]
-    for _ in range(5):
+    culler = base._culler if culled else FrustumCuller([])
+
+    def picture() -> None:
         sapien_scene.update_render()
-        camera.take_picture()
-        [camera.get_picture(n) for n in names]
-    t = time.perf_counter()
-    for _ in range(steps):
-        sapien_scene.update_render()
-        camera.take_picture()
+        with culler.culled_for(camera):
+            camera.take_picture()
         for n in names:
             camera.get_picture(n)
+
+    for _ in range(5):
+        picture()
+    t = time.perf_counter()
+    for _ in range(steps):
+        picture()
     return steps / (time.perf_counter() - t)
 
 
@@ -63,16 +71,20 @@ def bench_env(image_size: int = 128, steps: int = 50, preset: str = "tiny", libr
     env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1], image_size=image_size,
                    library=library)
     env.reset(seed=0)
-    env_rates, raw_rates = [], []
+    env_rates, raw_rates, unculled_rates = [], [], []
     for k in range(repeats):
         env_rates.append(env_step_rate(env, steps, seed=k))
         raw_rates.append(raw_render_rate(env, steps))
+        unculled_rates.append(raw_render_rate(env, steps, culled=False))
     ratios = [e / r for e, r in zip(env_rates, raw_rates, strict=True)]
+    gains = [r / u for r, u in zip(raw_rates, unculled_rates, strict=True)]
     spec = env.unwrapped.house.spec
     result = {
         "env_steps_per_s": round(float(np.median(env_rates)), 1),
         "raw_render_per_s": round(float(np.median(raw_rates)), 1),
         "ratio": round(float(np.median(ratios)), 3),
+        "raw_render_unculled_per_s": round(float(np.median(unculled_rates)), 1),
+        "culling_speedup": round(float(np.median(gains)), 3),
         "resolution": [image_size, image_size],
         "faces_in_scene": faces_in_scene(spec),
         "objects_in_scene": len(spec.objects),

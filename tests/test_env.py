@@ -195,3 +195,59 @@ def test_visible_object_columns_locate_the_goal(corridor_env):
     assert {k: v for k, v in base.visible_objects(5).items()} == {k: (n, d) for k, (n, d, _) in seen.items()}
     env.reset(options={"episode_index": 1})  # facing away
     assert toilets[0] not in env.unwrapped.visible_object_columns(min_pixels=5, columns=4)
+
+
+def test_frustum_culling_gives_the_same_pictures_and_restores_every_body():
+    """Culling leaves out only furniture no pixel shows: the same RGB and depth, bit for bit, as the unculled
+    env along a walk that turns and tilts, while it does cull something; every body renders again after."""
+    kwargs = dict(preset="tiny", house_range="eval", stages=[1], image_size=64)
+    culled_env = gym.make("CNavObjectNav-v1", **kwargs)
+    plain_env = gym.make("CNavObjectNav-v1", frustum_culling=False, **kwargs)
+    a, _ = culled_env.reset(seed=1)
+    b, _ = plain_env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    culled, frames = 0, 0
+    for _ in range(40):
+        for key in ("rgb", "depth"):
+            assert torch.equal(a[key], b[key]), f"{key} differs after {frames} steps"
+        culler = culled_env.unwrapped._culler
+        culled += culler.culled_last
+        assert all(body.is_enabled for body in culler.bodies), "a culled body was not put back"
+        action = int(rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN]))
+        a, *_ = culled_env.step(action)
+        b, *_ = plain_env.step(action)
+        frames += 1
+    assert plain_env.unwrapped._culler.bodies == [] and culled > 0, "the walk never culled: the test tests nothing"
+    culled_env.close()
+    plain_env.close()
+
+
+def test_frustum_culler_keeps_what_is_ahead_and_culls_what_is_behind():
+    from cnav_sapien.envs.culling import FrustumCuller
+
+    class Box:
+        def __init__(self, lo, hi):
+            self.lo, self.hi = lo, hi
+
+        def get_global_aabb_fast(self):
+            return self.lo, self.hi
+
+    # OpenGL camera at the origin looking down -z, 90 deg fov, near 0.1, far 10
+    n, f = 0.1, 10.0
+    projection = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -(f + n) / (f - n), -2 * f * n / (f - n)],
+                           [0, 0, -1, 0]])
+    boxes = [Box([-0.5, -0.5, -3.5], [0.5, 0.5, -2.5]),  # ahead
+             Box([-0.5, -0.5, 2.5], [0.5, 0.5, 3.5]),  # behind
+             Box([5.0, -0.5, -2.0], [6.0, 0.5, -1.0]),  # right of the 45 deg half-angle
+             Box([-0.5, -0.5, -20.0], [0.5, 0.5, -15.0]),  # beyond far
+             Box([0.5, -0.5, -2.0], [3.0, 0.5, -1.0])]  # straddles the right plane: kept
+    assert FrustumCuller(boxes).outside(projection).tolist() == [False, True, True, True, False]
+
+
+def test_bench_env_reports_env_raw_and_the_culling_gain():
+    from cnav_sapien.bench import bench_env
+
+    out = bench_env(image_size=32, steps=5, preset="tiny", repeats=1)
+    assert {"env_steps_per_s", "raw_render_per_s", "ratio", "raw_render_unculled_per_s", "culling_speedup"} <= set(out)
+    assert out["ratio"] == pytest.approx(out["env_steps_per_s"] / out["raw_render_per_s"], rel=0.05)
+    assert out["culling_speedup"] == pytest.approx(out["raw_render_per_s"] / out["raw_render_unculled_per_s"], rel=0.05)

@@ -42,7 +42,8 @@ def trajectory_poses(demos: DemoStage, episodes: Sequence[Episode]) -> list[tupl
 
 
 def raw_render_rate_on_poses(env: gym.Env, trajectories: Sequence[tuple[int, np.ndarray]]) -> float:
-    """Frames/s of the env's render path alone (update_render, take_picture, colour + depth read) at the poses."""
+    """Frames/s of the env's render path alone (update_render, culled take_picture, colour + depth read) at the
+    poses."""
     base = env.unwrapped
     frames, seconds = 0, 0.0
     for index, poses in trajectories:
@@ -53,7 +54,8 @@ def raw_render_rate_on_poses(env: gym.Env, trajectories: Sequence[tuple[int, np.
             base.agent.robot.set_qpos(q[None])
             t = time.perf_counter()
             scene.update_render()
-            camera.take_picture()
+            with base._culler.culled_for(camera):  # as the env renders (cnav_sapien.envs.culling)
+                camera.take_picture()
             camera.get_picture("Color")
             camera.get_picture("PositionSegmentation")
             seconds += time.perf_counter() - t

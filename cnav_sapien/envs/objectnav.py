@@ -36,6 +36,7 @@ from ..presets import get_preset
 from ..robot import ROBOT_UID
 from ..scenes.cache import House, load_house
 from ..splits import HOUSE_SEED_RANGES, check_house_range, check_split, check_stage
+from .culling import FrustumCuller
 from .house_builder import build_house_actors
 
 HOUSE_RANGES = tuple(HOUSE_SEED_RANGES)  # every seed range of `cnav_sapien.splits`
@@ -65,7 +66,9 @@ class CNavObjectNavEnv(BaseEnv):
     **Houses:** generated from the episode's house seed (`cnav_sapien.scenes.generate_house`), or read from
     `<scene_dir>/house_<seed>.json` (a saved `SceneSpec`) when `scene_dir` is given and holds that file.
     `recolor_objects=p` gives each object, with probability p, random part colours (seeded per house and
-    object; used for the backbones' pretraining frames, off elsewhere).
+    object; used for the backbones' pretraining frames, off elsewhere). `frustum_culling` (default on) leaves
+    the furniture wholly outside the head camera's view out of its pictures (`cnav_sapien.envs.culling`): the
+    same pixels, 1.2-1.5x the frames/s on lavapipe; off only to measure that.
 
     **Randomizations:** episodes (house seed, start pose, goal category) come from the episode JSON of the
     chosen split / stages / house range / preset; `reset(seed=s)` plays episode `s % len(episodes)`,
@@ -86,7 +89,7 @@ class CNavObjectNavEnv(BaseEnv):
                  categories: tuple[str, ...] | list[str] | None = None, episodes_path: str | None = None,
                  image_size: int | None = None, library: str | None = None, obs_mode: str = "rgb+depth",
                  expert_observation: bool = False, expert: str = "shortest", scene_dir: str | None = None,
-                 recolor_objects: float = 0.0, **kwargs):
+                 recolor_objects: float = 0.0, frustum_culling: bool = True, **kwargs):
         self.split = check_split(split)
         self.preset = get_preset(preset)
         if house_range not in HOUSE_RANGES:
@@ -97,6 +100,8 @@ class CNavObjectNavEnv(BaseEnv):
         if not 0.0 <= float(recolor_objects) <= 1.0:
             raise EnvConfigError(f"recolor_objects {recolor_objects} outside 0 .. 1")
         self.recolor_objects = float(recolor_objects)
+        self.frustum_culling = bool(frustum_culling)
+        self._culler = FrustumCuller([])
         self.expert_observation = bool(expert_observation)
         if expert not in EXPERTS:
             raise EnvConfigError(f"unknown expert {expert!r} (expected one of: {', '.join(EXPERTS)})")
@@ -212,6 +217,9 @@ class CNavObjectNavEnv(BaseEnv):
         self.house = load_house(self.episode.house_seed, self.preset.house, self.library, self.scene_dir)
         self._loaded_house_seed = self.episode.house_seed
         self.house_actors = build_house_actors(self.scene, self.house.spec, recolor=self.recolor_objects)
+        bodies = [entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                  for actor in self.house_actors["objects"] for entity in actor._objs]
+        self._culler = FrustumCuller([b for b in bodies if b is not None] if self.frustum_culling else [])
 
     def _load_lighting(self, options: dict):
         self.scene.set_ambient_light([0.45, 0.45, 0.45])
@@ -306,9 +314,10 @@ class CNavObjectNavEnv(BaseEnv):
         few percent of the raw render loop (see scripts/bench_env.py).
         """
         camera = self._sensors["head"].camera._render_cameras[0]
-        self.scene.sub_scenes[0].update_render()
-        camera.take_picture()
         if self._head_shader == "minimal":
+            self.scene.sub_scenes[0].update_render()  # first: the camera's pose the culling tests against
+            with self._culler.culled_for(camera):
+                camera.take_picture()
             # numpy, not torch: torch's intra-op threads contend with lavapipe's and slow small ops 10x
             rgb = np.ascontiguousarray(camera.get_picture("Color")[None, ..., :3])
             z_mm = camera.get_picture("PositionSegmentation")[None, ..., 2:3]
