@@ -300,10 +300,50 @@ def results_markdown(methods: Sequence[dict]) -> str:
     return "\n\n".join(blocks)
 
 
+RUN_COMMAND_FILE = "command.txt"
+"""a committed run's command (`continual.benchmark_commit.commit_run` writes it)"""
+
+
+def run_commands(root: str | Path) -> dict[str, str]:
+    """{run folder name: the command that made it} for the runs under `root` that hold a `command.txt`."""
+    return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{RUN_COMMAND_FILE}"))}
+
+
+def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None = None) -> str:
+    """Where each run's time went (`continual.timing.run_breakdown` over its stages' `timing_s`): wall time, its
+    phases, the evaluation's steps and rate and its largest parts, one row per run that recorded them; then
+    each run's command. Empty when no run recorded its timing."""
+    from continual.timing import run_breakdown
+
+    rows = []
+    for name, run in runs:
+        b = run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
+        if b is None:
+            continue
+        ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
+        parts = {"env steps": ev["env_step"], "encoder": ev["encode"], "policy": ev["policy"],
+                 "resets": ev["reset"], "start-up and waiting": ev["startup_and_wait"]}
+        shares = ", ".join(f"{k} {100 * v / eval_wall:.0f} %" for k, v in parts.items()) if eval_wall > 0 else "-"
+        rate = "-" if b["eval_steps_per_s"] is None else f"{b['eval_steps_per_s']:.1f}"
+        rows.append(f"| `{name}` | {b['wall_s'] / 60:.1f} min | {b['phases_s']['data'] / 60:.1f} min "
+                    f"| {b['phases_s']['train'] / 60:.1f} min | {eval_wall / 60:.1f} min | {b['eval_steps']:,} "
+                    f"({rate} steps/s) | {shares} |")
+    if not rows:
+        return ""
+    lines = ["| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) | evaluation by part |",
+             "|---|---|---|---|---|---|---|", *rows]
+    commands = {name: commands[name] for name, _ in runs if commands and name in commands}
+    if commands:
+        lines += ["", *[f"- `{name}`: `{command}`" for name, command in commands.items()]]
+    return "\n".join(lines)
+
+
 def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str = "hm3d",
-                           preset: str = "small", baselines: Sequence[Mapping] = ()) -> str:
-    """README's generated block for the committed runs of (split, preset) in `source`: the results tables and
-    the claims table; with no runs it says the grid is unmeasured. A run of another split or preset there is a
+                           preset: str = "small", baselines: Sequence[Mapping] = (),
+                           commands: Mapping[str, str] | None = None) -> str:
+    """README's generated block for the committed runs of (split, preset) in `source`: the results tables,
+    where each run's time went (with `commands`, each run's command: `run_commands`) and the claims table;
+    with no runs it says the grid is unmeasured. A run of another split or preset there is a
     `ResultsError` (a `tiny` run is never shown as a `small` result)."""
     stray = [name for name, run in runs if (run.split, run.preset) != (split, preset)]
     if stray:
@@ -318,6 +358,11 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
     else:
         lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
                   "is every claim below.**", ""]
+    timing = timing_markdown(runs, commands)
+    if timing:
+        lines += ["Where each run's time went (printed by `run_stages.py` at its end and in its `report.md`; "
+                  "issue 21's target: 45 min for a run with 25 evaluation episodes per category), on this "
+                  "2-core machine:", "", timing, ""]
     zero_shot = zero_shot_markdown(baselines, split=split, preset=preset)
     if zero_shot:
         lines += ["The agents that learn nothing per stage, on the same episodes (`benchmarks/baselines/`, "

@@ -59,6 +59,7 @@ def main(args: Args) -> None:
         claims_markdown,
         find_runs,
         readme_benchmark_block,
+        run_commands,
         write_benchmark_table,
     )
     from continual.intervals import format_ci
@@ -78,7 +79,8 @@ def main(args: Args) -> None:
         from continual.baseline_records import read_baseline_records
 
         baselines = read_baseline_records(Path(__file__).resolve().parents[1] / "benchmarks" / "baselines")
-        block = readme_benchmark_block(named, source, split=split, preset=preset, baselines=baselines)
+        block = readme_benchmark_block(named, source, split=split, preset=preset, baselines=baselines,
+                                       commands=run_commands(args.runs))
         args.readme.write_text(replace_generated_block(args.readme.read_text(), README_BLOCK, block))
         print(block)
         print(f"written: {args.readme}")

@@ -19,6 +19,8 @@ from continual.benchmark_table import (
     find_runs,
     method_summaries,
     readme_benchmark_block,
+    run_commands,
+    timing_markdown,
 )
 from continual.claims import CLAIMS, EQUIVALENCE_POINTS
 from continual.intervals import FAILS, HOLDS, NOT_MEASURED, UNDECIDED
@@ -208,7 +210,8 @@ def test_readme_block_is_the_generated_one():
     from continual.baseline_records import read_baseline_records
 
     expected = readme_benchmark_block(find_runs(ROOT / source), source,
-                                      baselines=read_baseline_records(ROOT / "benchmarks" / "baselines"))
+                                      baselines=read_baseline_records(ROOT / "benchmarks" / "baselines"),
+                                      commands=run_commands(ROOT / source))
     assert generated_block((ROOT / "README.md").read_text(), README_BLOCK) == expected, (
         "README's continual-benchmark block is stale: python scripts/benchmark_table.py --runs "
         "benchmarks/hm3d-small --write-readme")
@@ -218,3 +221,27 @@ def test_committed_benchmark_index_is_current():
     table = ROOT / "benchmarks" / "hm3d-small"
     assert (table / "README.md").read_text() == index_markdown(table), (
         "benchmarks/hm3d-small/README.md is stale: scripts/commit_run.py rewrites it")
+
+
+def test_timing_rows_come_from_the_stages_timing_and_the_committed_command(tmp_path):
+    """README's "where the time went": wall time = the stages' data + train + eval seconds, the evaluation's
+    parts as shares of its wall time (worker-seconds over workers), and each run's committed command."""
+    run = make_run("finetune", 0.0)
+    for stage in run.stages:
+        stage.extra["timing_s"] = {"data_s": 60.0, "train_s": 120.0, "eval_s": 300.0, "eval_workers": 2,
+                                   "eval_phases_s": {"reset": 30.0, "encode": 120.0, "bev_map": 6.0, "policy": 60.0,
+                                                     "env_step": 300.0, "pictures": 0.0, "other": 24.0,
+                                                     "total": 540.0, "steps": 6000.0}}
+    run_dir = write_run(tmp_path / "runs", run)
+    dest = commit_run(run_dir, tmp_path / "benchmarks", command="python scripts/run_benchmark.py --seeds 0")
+    named = find_runs(dest.parent)
+    table = timing_markdown(named, run_commands(dest.parent))
+    # 4 stages x (1 + 2 + 5 min) = 32 min; eval 20 min, 24,000 steps at 20 steps/s; env steps 4 x 150 s = 10 min
+    assert f"| `{run_dir.name}` | 32.0 min | 4.0 min | 8.0 min | 20.0 min | 24,000 (20.0 steps/s) |" in table
+    assert "env steps 50 %, encoder 20 %, policy 10 %, resets 5 %, start-up and waiting 10 % |" in table
+    assert f"- `{run_dir.name}`: `python scripts/run_benchmark.py --seeds 0`" in table
+    block = readme_benchmark_block(named, "benchmarks/hm3d-small", commands=run_commands(dest.parent))
+    assert table in block
+    untimed = [(name, make_run("finetune", 0.0)) for name, _ in named]
+    assert timing_markdown(untimed) == "" and "Where each run's time went" not in readme_benchmark_block(
+        untimed, "benchmarks/hm3d-small")
