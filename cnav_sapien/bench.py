@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from .envs.culling import FrustumCuller
 from .libraries import get_library
@@ -25,10 +27,12 @@ def faces_in_scene(spec: SceneSpec) -> int:
     return 12 * boxes + sum(library.info(o.model_id).faces for o in spec.objects)
 
 
-def raw_render_rate(env, steps: int, *, culled: bool = True) -> float:
+def raw_render_rate(env, steps: int, *, culled: bool = True, poses: Sequence[np.ndarray] | None = None) -> float:
     """Frames/s of update_render + take_picture + reading colour and depth on the env's own camera; `culled`
     (default) leaves out the furniture outside the view as the env does (`cnav_sapien.envs.culling`), so the
-    env / raw ratio measures the env's own overhead and not the culling's gain."""
+    env / raw ratio measures the env's own overhead and not the culling's gain. With `poses` ((x, y, yaw,
+    tilt) each, e.g. those `env_step_rate` visited) one frame per pose, the robot moved there untimed: with
+    culling a frame's cost depends on the view, so env and raw must be timed on the same views."""
     base = env.unwrapped
     sapien_scene = base.scene.sub_scenes[0]
     camera = base._sensors["head"].camera._render_cameras[0]
@@ -44,19 +48,30 @@ def raw_render_rate(env, steps: int, *, culled: bool = True) -> float:
 
     for _ in range(5):
         picture()
-    t = time.perf_counter()
-    for _ in range(steps):
+    if poses is None:
+        t = time.perf_counter()
+        for _ in range(steps):
+            picture()
+        return steps / (time.perf_counter() - t)
+    seconds = 0.0
+    for pose in poses:
+        base.agent.robot.set_qpos(torch.as_tensor(pose, dtype=torch.float32)[None])
+        t = time.perf_counter()
         picture()
-    return steps / (time.perf_counter() - t)
+        seconds += time.perf_counter() - t
+    return len(poses) / seconds
 
 
-def env_step_rate(env, steps: int, seed: int = 0) -> float:
+def env_step_rate(env, steps: int, seed: int = 0, poses: list | None = None) -> float:
+    """Env steps/s with random movement actions (never `stop`); the poses visited are appended to `poses`."""
     rng = np.random.default_rng(seed)
     for _ in range(5):
         env.step(int(rng.integers(1, 6)))
     t = time.perf_counter()
     for _ in range(steps):
         _, _, term, trunc, _ = env.step(int(rng.integers(1, 6)))  # never `stop`: keep the episode going
+        if poses is not None:
+            poses.append(np.array(env.unwrapped.agent_pose))
         if bool(term) or bool(trunc):
             env.reset()
     return steps / (time.perf_counter() - t)
@@ -64,8 +79,9 @@ def env_step_rate(env, steps: int, seed: int = 0) -> float:
 
 def bench_env(image_size: int = 128, steps: int = 50, preset: str = "tiny", library: str = "sh3d",
               repeats: int = 12) -> dict:
-    """Env steps/s with random actions and raw render frames/s, timed in `repeats` interleaved pairs of
-    `steps` each; the ratio is the median of the pairs' ratios, so load from other processes cancels out."""
+    """Env steps/s with random actions and raw render frames/s (culled and not) at the poses the env visited,
+    timed in `repeats` interleaved rounds of `steps` each; the ratio and the culling's gain are medians of the
+    rounds' ratios, so load from other processes cancels out."""
     import cnav_sapien  # noqa: F401  (registers the env)
 
     env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1], image_size=image_size,
@@ -73,9 +89,10 @@ def bench_env(image_size: int = 128, steps: int = 50, preset: str = "tiny", libr
     env.reset(seed=0)
     env_rates, raw_rates, unculled_rates = [], [], []
     for k in range(repeats):
-        env_rates.append(env_step_rate(env, steps, seed=k))
-        raw_rates.append(raw_render_rate(env, steps))
-        unculled_rates.append(raw_render_rate(env, steps, culled=False))
+        poses: list = []
+        env_rates.append(env_step_rate(env, steps, seed=k, poses=poses))
+        raw_rates.append(raw_render_rate(env, steps, poses=poses))
+        unculled_rates.append(raw_render_rate(env, steps, culled=False, poses=poses))
     ratios = [e / r for e, r in zip(env_rates, raw_rates, strict=True)]
     gains = [r / u for r, u in zip(raw_rates, unculled_rates, strict=True)]
     spec = env.unwrapped.house.spec
