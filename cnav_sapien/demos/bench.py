@@ -20,7 +20,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from ..episodes import Episode, get_episodes
 from ..presets import get_preset
@@ -43,23 +42,16 @@ def trajectory_poses(demos: DemoStage, episodes: Sequence[Episode]) -> list[tupl
 
 def raw_render_rate_on_poses(env: gym.Env, trajectories: Sequence[tuple[int, np.ndarray]]) -> float:
     """Frames/s of the env's render path alone (update_render, culled take_picture, colour + depth read) at the
-    poses."""
-    base = env.unwrapped
+    poses (`cnav_sapien.bench.raw_render_rate` per trajectory, in the trajectory's house)."""
+    from ..bench import raw_render_rate
+
     frames, seconds = 0, 0.0
     for index, poses in trajectories:
+        if len(poses) == 0:
+            continue
         env.reset(options={"episode_index": index})  # loads the episode's house
-        scene = base.scene.sub_scenes[0]
-        camera = base._sensors["head"].camera._render_cameras[0]
-        for q in torch.as_tensor(poses, dtype=torch.float32):
-            base.agent.robot.set_qpos(q[None])
-            t = time.perf_counter()
-            scene.update_render()
-            with base._culler.culled_for(camera):  # as the env renders (cnav_sapien.envs.culling)
-                camera.take_picture()
-            camera.get_picture("Color")
-            camera.get_picture("PositionSegmentation")
-            seconds += time.perf_counter() - t
-            frames += 1
+        seconds += len(poses) / raw_render_rate(env, len(poses), poses=poses)
+        frames += len(poses)
     return frames / seconds
 
 
