@@ -57,9 +57,11 @@ def average_state_dicts(states: Sequence[dict[str, torch.Tensor]], weights: Sequ
     return averaged
 
 
-def average_checkpoints(paths: Sequence[str | Path], weights: Sequence[float] | None = None) -> NavPolicy:
-    """A policy whose weights average those of `paths` (uniform unless `weights`). The checkpoints must share
-    arch, config and backbones (a soup of different models is not one model); one-line
+def average_checkpoints(paths: Sequence[str | Path], weights: Sequence[float] | None = None
+                        ) -> tuple[NavPolicy, list[dict]]:
+    """A policy whose weights average those of `paths` (uniform unless `weights`), and its ingredients
+    (`{"checkpoint", "sha256", "weight"}` per input, what `scripts/average_policies.py` records). The
+    checkpoints must share arch, config and backbones (a soup of different models is not one model); one-line
     `WeightAverageError` otherwise. The result keeps the first checkpoint's backbones id."""
     if len(paths) < 2:
         raise WeightAverageError(f"averaging needs at least two checkpoints, got {len(paths)}")
@@ -79,4 +81,6 @@ def average_checkpoints(paths: Sequence[str | Path], weights: Sequence[float] | 
         policy.load_state_dict(average_state_dicts([p["state_dict"] for p in payloads], weights))
     except RuntimeError as e:  # pragma: no cover - same config implies same shapes
         raise PolicyCheckpointError(f"averaged weights do not fit {paths[0]}: {str(e).splitlines()[0]}") from None
-    return policy
+    ingredients = [{"checkpoint": str(path), "sha256": payload["sha256"], "weight": w}
+                   for path, payload, w in zip(paths, payloads, weights, strict=True)]
+    return policy, ingredients

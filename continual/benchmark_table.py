@@ -300,13 +300,12 @@ def results_markdown(methods: Sequence[dict]) -> str:
     return "\n\n".join(blocks)
 
 
-RUN_COMMAND_FILE = "command.txt"
-"""a committed run's command (`continual.benchmark_commit.commit_run` writes it)"""
-
-
 def run_commands(root: str | Path) -> dict[str, str]:
-    """{run folder name: the command that made it} for the runs under `root` that hold a `command.txt`."""
-    return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{RUN_COMMAND_FILE}"))}
+    """{run folder name: the command that made it} for the runs under `root` that hold a `command.txt`
+    (`continual.benchmark_commit.COMMAND_FILE`, written by `commit_run`)."""
+    from continual.benchmark_commit import COMMAND_FILE
+
+    return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{COMMAND_FILE}"))}
 
 
 def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None = None) -> str:

@@ -29,15 +29,12 @@ class Args:
 
 
 def main(args: Args) -> None:
-    from agents.bc import read_checkpoint, save_policy
+    from agents.bc import save_policy
     from agents.weight_average import WeightAverageError, average_checkpoints
 
     if any(args.out.resolve() == p.resolve() for p in args.checkpoints):
         raise WeightAverageError(f"--out {args.out} is one of --checkpoints; write the average elsewhere")
-    weights = list(args.weights) if args.weights else [1.0 / len(args.checkpoints)] * len(args.checkpoints)
-    policy = average_checkpoints(args.checkpoints, weights)
-    ingredients = [{"checkpoint": str(p), "sha256": read_checkpoint(p)["sha256"], "weight": w}
-                   for p, w in zip(args.checkpoints, weights, strict=True)]
+    policy, ingredients = average_checkpoints(args.checkpoints, args.weights)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_policy(args.out, policy, extra={"averaged_from": ingredients})
     print(json.dumps({"out": str(args.out), "arch": policy.arch, "averaged_from": ingredients}, indent=1))

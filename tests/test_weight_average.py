@@ -54,8 +54,11 @@ def test_average_state_dicts_refuses_other_keys_and_merge_says_so_as_a_strategy_
 
 def test_average_checkpoints_averages_every_weight(tmp_path):
     paths = [save_policy(tmp_path / f"{s}.pt", _policy(s), backbones_id="bb-1") for s in (0, 1, 2)]
-    soup = average_checkpoints(paths)
+    soup, ingredients = average_checkpoints(paths)
     states = [read_checkpoint(p)["state_dict"] for p in paths]
+    assert [(i["checkpoint"], i["sha256"]) for i in ingredients] == [(str(p), read_checkpoint(p)["sha256"])
+                                                                      for p in paths]
+    assert [i["weight"] for i in ingredients] == [1 / 3] * 3
     for key, value in soup.state_dict().items():
         if value.is_floating_point():
             expected = sum(s[key].double() for s in states) / 3
