@@ -102,10 +102,15 @@ class DecodingOptions:
     stop_distance: float = 0.0
     """evaluation takes stop only where the policy's goal detector puts the goal at most this many metres away
     in the current frame (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
+    stop_approach: float = 0.0
+    """where the policy takes stop but its goal detector puts the goal more than this many metres away,
+    evaluation moves forward instead, at most APPROACH_STEPS times per episode (needs --goal-cues; 0: never
+    overrides; choose it on validation houses)"""
 
     def decoding_kwargs(self) -> dict:
         return {"decoding": self.decoding, "temperature": self.temperature, "stop_threshold": self.stop_threshold,
-                "stop_gate": self.stop_gate, "stop_distance": self.stop_distance}
+                "stop_gate": self.stop_gate, "stop_distance": self.stop_distance,
+                "stop_approach": self.stop_approach}
 
 
 @dataclass

@@ -275,7 +275,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     _check(cfg)
     preset = get_preset(cfg.preset)
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
-    check_stop_gate(policy, cfg.stop_gate, cfg.stop_distance)
+    check_stop_gate(policy, cfg.stop_gate, cfg.stop_distance, cfg.stop_approach)
     out = _prepare_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = stage_data_config(cfg, arch=policy.arch)

@@ -126,9 +126,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
-    rows = {cfg.arch: evaluate_policy(policy, backbones, decoding=cfg.decoding, temperature=cfg.temperature,
-                                      stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate,
-                                      stop_distance=cfg.stop_distance, **kwargs)}
+    rows = {cfg.arch: evaluate_policy(policy, backbones, **cfg.decoding_kwargs(), **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),
@@ -137,8 +135,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                "demo_noise": run_cfg.demo_noise, "demo_expert": cfg.demo_expert, "random_start": cfg.random_start,
                "length_buckets": cfg.length_buckets,
                "policy_overrides": cfg.policy_overrides, "eval_house_range": cfg.eval_house_range,
-               "decoding": cfg.decoding, "temperature": cfg.temperature, "stop_threshold": cfg.stop_threshold,
-               "stop_gate": cfg.stop_gate, "stop_distance": cfg.stop_distance,
+               **cfg.decoding_kwargs(),
                "train_steps": log["steps"], "train_seconds": round(log["seconds"], 1),
                "train_final": {k: v for k, v in log["final"].items() if k != "lr"},  # bc_loss, progress_loss ...
                "train_final_mean": log["final_mean"],  # the same over the last steps: less noisy

@@ -127,6 +127,8 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
             d.pop("stop_gate")
         if d["stop_distance"] == 0.0:  # likewise
             d.pop("stop_distance")
+        if d["stop_approach"] == 0.0:  # likewise
+            d.pop("stop_approach")
         if d["demo_expert"] == "shortest":  # likewise
             d.pop("demo_expert")
         if d["length_buckets"] == 0:  # likewise
@@ -273,9 +275,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress,
-                                     decoding=cfg.decoding, temperature=cfg.temperature,
-                                     stop_threshold=cfg.stop_threshold, stop_gate=cfg.stop_gate,
-                                     stop_distance=cfg.stop_distance)
+                                     **cfg.decoding_kwargs())
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")

@@ -100,7 +100,8 @@ def test_policy_options_fill_the_overrides_and_defaults_leave_the_paper_policy()
     assert cli_config(SingleStageConfig, args=[]).policy_overrides == {}
     assert PolicyOptions().policy_overrides() == {}
     assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0,
-                                                   "stop_gate": 0.0, "stop_distance": 0.0}
+                                                   "stop_gate": 0.0, "stop_distance": 0.0,
+                                                   "stop_approach": 0.0}
     args = tyro.cli(script_module("evaluate_policy").Args, args=["--decoding", "sample"])
     assert args.decoding_kwargs()["decoding"] == "sample"
 

@@ -147,6 +147,47 @@ def test_stop_distance_takes_stop_only_where_the_goal_detector_puts_the_goal_nea
     assert RunConfig(stop_distance=1.5).identity()["stop_distance"] == 1.5
 
 
+def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(backbones):
+    """The approach: a policy that wants to stop at once, its detector putting the goal 8 m away, moves
+    forward APPROACH_STEPS times (counted in each record, the path longer than none) and then stops; at 0.5 m
+    it stops at once. Off (0) it never overrides; negative, together with a stop distance, or on a policy
+    without goal cues is one line (also from a run config, before any work)."""
+    from agents.evaluation.rollout import APPROACH_STEPS
+    from agents.training import TrainingError, check_training_options
+    from continual.runner import RunConfig
+
+    policy = cue_policy(stop_bias=30.0)
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=APPROACH_STEPS + 5, episodes_limit=2,
+                  image_size=IMAGE, progress=False, batch_envs=2, stop_approach=1.0)
+    detector = policy.encoder.goal_detector
+    with torch.no_grad():
+        detector.distance_weight.zero_()
+        detector.distance_bias.fill_(8.0)  # 8 m whatever the frame
+    far = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == APPROACH_STEPS + 1 and e.approach_steps == APPROACH_STEPS
+               for e in far.episodes)
+    assert any(e.path_length > 0 for e in far.episodes)
+    assert far.stop_approach == 1.0 and "forward instead of stop" in format_table(far)
+    with torch.no_grad():
+        detector.distance_bias.fill_(0.5)
+    near = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == 1 and e.approach_steps == 0 for e in near.episodes)
+    with torch.no_grad():
+        detector.distance_bias.fill_(8.0)
+    off = evaluate_policy(policy, backbones, **{**kwargs, "stop_approach": 0.0})
+    assert all(e.called_stop and e.steps == 1 and e.approach_steps == 0 for e in off.episodes)
+    with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
+        evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
+    with pytest.raises(EvaluationError, match="stop approach must be a number of metres >= 0"):
+        evaluate_policy(policy, backbones, **{**kwargs, "stop_approach": -1.0})
+    with pytest.raises(EvaluationError, match="choose one of stop distance and stop approach"):
+        evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": 1.0})
+    with pytest.raises(TrainingError, match="needs a policy with goal cues"):
+        check_training_options(RunConfig(stop_approach=1.5))
+    assert "stop_approach" not in RunConfig().identity()
+    assert RunConfig(stop_approach=1.5).identity()["stop_approach"] == 1.5
+
+
 def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
     """A policy with goal cues records its detector's p(visible) and distance for the goal at its last action
     (why a false stop happened: with or without the goal in view); both survive the workers' JSON."""

@@ -42,7 +42,7 @@ def evaluate_policy(
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
     house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-    stop_gate: float = 0.0, stop_distance: float = 0.0,
+    stop_gate: float = 0.0, stop_distance: float = 0.0, stop_approach: float = 0.0,
 ) -> EvalResult:
     """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
@@ -71,6 +71,10 @@ def evaluate_policy(
         stop_distance: metres >= 0, policies with goal cues only: `stop` is only taken where the goal
             detector's distance estimate for the goal is at most this (p(visible) says "in view within 4 m",
             success needs ~1 m); 0 (the default) never overrides.
+        stop_approach: metres >= 0, policies with goal cues only: where the policy takes `stop` but the goal
+            detector puts the goal farther than this, move forward instead (at most `rollout.APPROACH_STEPS`
+            times per episode, then the stop stands; each record counts its `approach_steps`); 0 (the
+            default) never overrides; not together with `stop_distance`.
     """
     from cnav_sapien.presets import get_preset
 
@@ -83,15 +87,16 @@ def evaluate_policy(
     check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
-    check_decoding(decoding, temperature, stop_threshold, stop_gate, stop_distance)
-    check_stop_gate(policy, stop_gate, stop_distance)
+    check_decoding(decoding, temperature, stop_threshold, stop_gate, stop_distance, stop_approach)
+    check_stop_gate(policy, stop_gate, stop_distance, stop_approach)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     records, _, seconds, timing = rollout_episodes(
         policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
         video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
         batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
-        stop_threshold=stop_threshold, stop_gate=stop_gate, stop_distance=stop_distance)
+        stop_threshold=stop_threshold, stop_gate=stop_gate, stop_distance=stop_distance,
+        stop_approach=stop_approach)
     per_category, sr, spl, soft_spl = aggregate(records, categories)
     return EvalResult(
         policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
@@ -102,7 +107,7 @@ def evaluate_policy(
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
         house_range=house_range, decoding=decoding, temperature=float(temperature),
         stop_threshold=float(stop_threshold), stop_gate=float(stop_gate), stop_distance=float(stop_distance),
-        timing_s={k: round(v, 2) for k, v in timing.items()})
+        stop_approach=float(stop_approach), timing_s={k: round(v, 2) for k, v in timing.items()})
 
 
 def rollout_episodes(
@@ -111,7 +116,7 @@ def rollout_episodes(
     topdown_dir: str | Path | None = None, library: str | None = None, progress: bool = True,
     image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
     temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0, stop_distance: float = 0.0,
-    labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
+    stop_approach: float = 0.0, labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
     recolor_objects: float = 0.0,
 ) -> Rollout:
     """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
@@ -131,7 +136,8 @@ def rollout_episodes(
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
                          decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
-                         stop_gate=stop_gate, stop_distance=stop_distance, labels=labels, expert=expert,
+                         stop_gate=stop_gate, stop_distance=stop_distance, stop_approach=stop_approach,
+                         labels=labels, expert=expert,
                          recolor_objects=recolor_objects)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)

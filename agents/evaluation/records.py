@@ -41,6 +41,8 @@ class EpisodeRecord:
     policies without one. Why: whether false stops happen where the detector sees no goal"""
     goal_distance: float | None = None
     """likewise its estimated distance to the goal (metres, clipped to 10)"""
+    approach_steps: int = 0
+    """forward steps taken instead of the policy's stop (evaluation's `stop_approach`; 0 without it)"""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -79,6 +81,7 @@ class EvalResult:
     stop_threshold: float = 0.0
     stop_gate: float = 0.0
     stop_distance: float = 0.0
+    stop_approach: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)
     """where the evaluation's time went: worker-seconds per phase (`rollout.TIMING_PHASES`, "other" (Python
     between them), "total") and "steps"; empty in results written before it was recorded"""
@@ -161,6 +164,8 @@ def format_table(result: EvalResult) -> str:
                 if result.stop_gate > 0 else "")
              + (f", stop only where the goal detector puts the goal within {result.stop_distance:g} m"
                 if result.stop_distance > 0 else "")
+             + (f", forward instead of stop where the goal detector puts the goal beyond {result.stop_approach:g} m"
+                if result.stop_approach > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():

@@ -14,7 +14,7 @@ from typing import Protocol
 import torch
 from tensordict import TensorDict
 
-from cnav_sapien.constants import ENV_ID, NUM_ACTIONS, STOP
+from cnav_sapien.constants import ENV_ID, MOVE_FORWARD, NAV, NUM_ACTIONS, STOP
 from cnav_sapien.episodes import Episode
 
 from .pictures import draw_episode_topdown, video_frame, write_video
@@ -22,6 +22,10 @@ from .records import EpisodeRecord, EvaluationError
 
 DECODINGS = ("greedy", "sample")  # how an action is chosen from the policy's logits
 TIMING_PHASES = ("reset", "encode", "bev_map", "policy", "env_step", "pictures")
+# `stop_approach`'s forward steps per episode at most: 3 m, the far end of the goal detector's distance at the
+# false stops it is for; an approach that cannot succeed (a false detection, a wall in the way) costs an
+# episode at most these steps before its stop stands
+APPROACH_STEPS = round(3.0 / NAV.forward_step_m)
 """where `EpisodeRunner.timing` puts a rollout's seconds: env resets (house rebuilds included), the frozen
 backbones, the bev map, the policy (act, goal detector, decoding), env steps (simulation, render, expert),
 videos / pictures; `other` (Python between them) is the rest of the wall time of `run_group`"""
@@ -52,9 +56,10 @@ def policy_name(policy: RolloutPolicy) -> str:
 
 
 def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0, stop_gate: float = 0.0,
-                   stop_distance: float = 0.0) -> None:
+                   stop_distance: float = 0.0, stop_approach: float = 0.0) -> None:
     """One-line refusal of an unknown decoding, a temperature that is not a positive finite number, a stop
-    threshold or stop gate outside [0, 1) or a stop distance that is not a finite number >= 0."""
+    threshold or stop gate outside [0, 1), a stop distance or approach distance that is not a finite number
+    >= 0, or both of them (a stop the distance gate refuses never reaches the approach)."""
     if decoding not in DECODINGS:
         raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
     if not (math.isfinite(float(temperature)) and float(temperature) > 0):
@@ -65,13 +70,19 @@ def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.
         raise EvaluationError(f"stop gate must be in [0, 1), got {stop_gate}")
     if not (math.isfinite(float(stop_distance)) and float(stop_distance) >= 0):
         raise EvaluationError(f"stop distance must be a number of metres >= 0, got {stop_distance}")
+    if not (math.isfinite(float(stop_approach)) and float(stop_approach) >= 0):
+        raise EvaluationError(f"stop approach must be a number of metres >= 0, got {stop_approach}")
+    if float(stop_distance) > 0 and float(stop_approach) > 0:
+        raise EvaluationError("choose one of stop distance and stop approach (a stop the distance refuses is "
+                              "never approached)")
 
 
-def check_stop_gate(policy: RolloutPolicy, stop_gate: float, stop_distance: float = 0.0) -> None:
-    """A stop gate (on p(visible) or on distance) needs the policy's goal detector (goal cues); one line for a
-    policy without one."""
+def check_stop_gate(policy: RolloutPolicy, stop_gate: float, stop_distance: float = 0.0,
+                    stop_approach: float = 0.0) -> None:
+    """A stop gate (on p(visible) or on distance) or a stop approach needs the policy's goal detector (goal
+    cues); one line for a policy without one."""
     detector = getattr(getattr(policy, "encoder", None), "goal_detector", None)
-    if (stop_gate > 0 or stop_distance > 0) and detector is None:
+    if (stop_gate > 0 or stop_distance > 0 or stop_approach > 0) and detector is None:
         raise EvaluationError(f"a stop gate needs a policy with goal cues (its goal detector decides); "
                               f"{policy_name(policy)} has none")
 
@@ -105,8 +116,8 @@ class EpisodeRunner:
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
                  decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-                 stop_gate: float = 0.0, stop_distance: float = 0.0, labels: StepLabels | None = None,
-                 expert: str = "shortest", recolor_objects: float = 0.0):
+                 stop_gate: float = 0.0, stop_distance: float = 0.0, stop_approach: float = 0.0,
+                 labels: StepLabels | None = None, expert: str = "shortest", recolor_objects: float = 0.0):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -126,7 +137,8 @@ class EpisodeRunner:
         self.detector = getattr(encoder, "goal_detector", None)  # goal-cue policies: recorded per episode
         self.stop_gate = float(stop_gate)
         self.stop_distance = float(stop_distance)
-        check_stop_gate(policy, self.stop_gate, self.stop_distance)
+        self.stop_approach = float(stop_approach)
+        check_stop_gate(policy, self.stop_gate, self.stop_distance, self.stop_approach)
         self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
@@ -209,6 +221,21 @@ class EpisodeRunner:
         return ([int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)],
                 stop_probs.tolist())
 
+    def _approach(self, actions: list[int], answer: tuple[list[float], list[float]] | None, rows: list[int],
+                  approached: list[int]) -> None:
+        """`stop_approach`: in place, a row that takes stop while its goal detector puts the goal more than
+        `stop_approach` metres away moves forward instead, at most APPROACH_STEPS times per episode
+        (`approached` counts them); after that its stop stands. Why: the false stops of goal-cue policies in
+        houses of unseen furniture models come with the goal in view but 1-3 m off (docs/experiments/
+        2026-12-18-efficientnet-stage1.md, section 13), and a refused stop (`stop_distance`) lets the policy
+        turn away instead of walking the rest of the way."""
+        if self.stop_approach <= 0 or answer is None:
+            return
+        for k in rows:
+            if actions[k] == STOP and answer[1][k] > self.stop_approach and approached[k] < APPROACH_STEPS:
+                actions[k] = MOVE_FORWARD
+                approached[k] += 1
+
     def _goal_answer(self, last: TensorDict) -> tuple[list[float], list[float]] | None:
         """The detector's p(visible) and distance (metres) for each row's goal, or None without a detector."""
         if self.detector is None:
@@ -254,6 +281,7 @@ class EpisodeRunner:
         steps = [0] * n
         stop_probs = [0.0] * n
         goal_seen: list[tuple[float, float] | None] = [None] * n
+        approached = [0] * n
         infos: list[dict | None] = [None] * n
         poses = [[env.unwrapped.agent_pose[:2]] for env in envs]
         frames = [[video_frame(o["rgb"][0].numpy(), o["depth"][0].numpy())] for o in obs] if self.video_dir else None
@@ -270,6 +298,7 @@ class EpisodeRunner:
                                       f"expected {(n, NUM_ACTIONS)}")
             answer = self._goal_answer(last)
             actions, p_stop = self._choose(logits, generators, answer)
+            self._approach(actions, answer, rows, approached)
             self.timing["policy"] += time.perf_counter() - t0
             if recorded is not None:
                 for k in rows:
@@ -300,7 +329,8 @@ class EpisodeRunner:
                 geodesic_distance=float(episode.geodesic_distance), path_length=float(info["path_length"][0]),
                 called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k],
                 goal_visible=None if goal_seen[k] is None else goal_seen[k][0],
-                goal_distance=None if goal_seen[k] is None else goal_seen[k][1])
+                goal_distance=None if goal_seen[k] is None else goal_seen[k][1],
+                approach_steps=approached[k])
             records.append(record)
             if recorded is not None:
                 self.trajectories.append(stack_steps(recorded[k]))
