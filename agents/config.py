@@ -104,8 +104,8 @@ class DecodingOptions:
     in the current frame (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
     stop_approach: float = 0.0
     """where the policy takes stop but its goal detector puts the goal more than this many metres away,
-    evaluation moves forward instead, at most APPROACH_STEPS times per episode (needs --goal-cues; 0: never
-    overrides; choose it on validation houses)"""
+    evaluation walks forward until the detector puts it within this, at most APPROACH_STEPS steps, then stops
+    (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
 
     def decoding_kwargs(self) -> dict:
         return {"decoding": self.decoding, "temperature": self.temperature, "stop_threshold": self.stop_threshold,

@@ -148,8 +148,8 @@ def test_stop_distance_takes_stop_only_where_the_goal_detector_puts_the_goal_nea
 
 
 def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(backbones):
-    """The approach: a policy that wants to stop at once, its detector putting the goal 8 m away, moves
-    forward APPROACH_STEPS times (counted in each record, the path longer than none) and then stops; at 0.5 m
+    """The approach: a policy that wants to stop at once, its detector putting the goal 8 m away, walks
+    forward APPROACH_STEPS steps (counted in each record, the path longer than none) and then stops; at 0.5 m
     it stops at once. Off (0) it never overrides; negative, together with a stop distance, or on a policy
     without goal cues is one line (also from a run config, before any work)."""
     from agents.evaluation.rollout import APPROACH_STEPS
@@ -167,7 +167,7 @@ def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(b
     assert all(e.called_stop and e.steps == APPROACH_STEPS + 1 and e.approach_steps == APPROACH_STEPS
                for e in far.episodes)
     assert any(e.path_length > 0 for e in far.episodes)
-    assert far.stop_approach == 1.0 and "forward instead of stop" in format_table(far)
+    assert far.stop_approach == 1.0 and "walks forward first" in format_table(far)
     with torch.no_grad():
         detector.distance_bias.fill_(0.5)
     near = evaluate_policy(policy, backbones, **kwargs)
@@ -186,6 +186,27 @@ def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(b
         check_training_options(RunConfig(stop_approach=1.5))
     assert "stop_approach" not in RunConfig().identity()
     assert RunConfig(stop_approach=1.5).identity()["stop_approach"] == 1.5
+
+
+def test_an_approach_once_started_walks_until_the_goal_is_near_or_the_steps_are_spent():
+    """`EpisodeRunner._approach` row by row: a stop with the goal far starts an approach (forward); while it
+    lasts the policy's own action is overridden (forward), it ends in stop once the detector puts the goal
+    near or after APPROACH_STEPS forward steps; rows not approaching keep the policy's action, a near stop
+    stands."""
+    from types import SimpleNamespace
+
+    from agents.evaluation.rollout import APPROACH_STEPS, EpisodeRunner
+    from cnav_sapien.constants import MOVE_FORWARD, TURN_LEFT
+
+    runner = SimpleNamespace(stop_approach=1.0)
+    actions = [STOP, TURN_LEFT, TURN_LEFT, STOP, TURN_LEFT, STOP]
+    distances = [3.0, 3.0, 0.5, 0.5, 3.0, 3.0]
+    approached = [0, 4, 4, 0, 0, APPROACH_STEPS]
+    EpisodeRunner._approach(runner, actions, ([0.9] * 6, distances), list(range(6)), approached)
+    assert actions == [MOVE_FORWARD, MOVE_FORWARD, STOP, STOP, TURN_LEFT, STOP]
+    assert approached == [1, 5, 4, 0, 0, APPROACH_STEPS]
+    EpisodeRunner._approach(SimpleNamespace(stop_approach=0.0), actions := [STOP], ([0.9], [3.0]), [0], [0])
+    assert actions == [STOP]
 
 
 def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):

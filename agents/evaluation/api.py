@@ -72,9 +72,9 @@ def evaluate_policy(
             detector's distance estimate for the goal is at most this (p(visible) says "in view within 4 m",
             success needs ~1 m); 0 (the default) never overrides.
         stop_approach: metres >= 0, policies with goal cues only: where the policy takes `stop` but the goal
-            detector puts the goal farther than this, move forward instead (at most `rollout.APPROACH_STEPS`
-            times per episode, then the stop stands; each record counts its `approach_steps`); 0 (the
-            default) never overrides; not together with `stop_distance`.
+            detector puts the goal farther than this, walk forward (whatever the policy says) until the
+            detector puts it within this or `rollout.APPROACH_STEPS` steps are spent, then stop; each record
+            counts its `approach_steps`. 0 (the default) never overrides; not together with `stop_distance`.
     """
     from cnav_sapien.presets import get_preset
 

@@ -42,7 +42,7 @@ class EpisodeRecord:
     goal_distance: float | None = None
     """likewise its estimated distance to the goal (metres, clipped to 10)"""
     approach_steps: int = 0
-    """forward steps taken instead of the policy's stop (evaluation's `stop_approach`; 0 without it)"""
+    """forward steps of the approach that replaced the policy's stop (evaluation's `stop_approach`; 0: none)"""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -164,7 +164,7 @@ def format_table(result: EvalResult) -> str:
                 if result.stop_gate > 0 else "")
              + (f", stop only where the goal detector puts the goal within {result.stop_distance:g} m"
                 if result.stop_distance > 0 else "")
-             + (f", forward instead of stop where the goal detector puts the goal beyond {result.stop_approach:g} m"
+             + (f", a stop with the goal beyond {result.stop_approach:g} m walks forward first"
                 if result.stop_approach > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]

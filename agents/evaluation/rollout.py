@@ -22,13 +22,13 @@ from .records import EpisodeRecord, EvaluationError
 
 DECODINGS = ("greedy", "sample")  # how an action is chosen from the policy's logits
 TIMING_PHASES = ("reset", "encode", "bev_map", "policy", "env_step", "pictures")
-# `stop_approach`'s forward steps per episode at most: 3 m, the far end of the goal detector's distance at the
-# false stops it is for; an approach that cannot succeed (a false detection, a wall in the way) costs an
-# episode at most these steps before its stop stands
-APPROACH_STEPS = round(3.0 / NAV.forward_step_m)
 """where `EpisodeRunner.timing` puts a rollout's seconds: env resets (house rebuilds included), the frozen
 backbones, the bev map, the policy (act, goal detector, decoding), env steps (simulation, render, expert),
 videos / pictures; `other` (Python between them) is the rest of the wall time of `run_group`"""
+# `stop_approach`'s forward steps per episode at most: 3 m, the far end of the goal detector's distance at the
+# false stops it is for; an approach that cannot succeed (a false detection, a wall in the way) costs an
+# episode at most these steps before it stops
+APPROACH_STEPS = round(3.0 / NAV.forward_step_m)
 
 
 class RolloutPolicy(Protocol):
@@ -223,18 +223,25 @@ class EpisodeRunner:
 
     def _approach(self, actions: list[int], answer: tuple[list[float], list[float]] | None, rows: list[int],
                   approached: list[int]) -> None:
-        """`stop_approach`: in place, a row that takes stop while its goal detector puts the goal more than
-        `stop_approach` metres away moves forward instead, at most APPROACH_STEPS times per episode
-        (`approached` counts them); after that its stop stands. Why: the false stops of goal-cue policies in
-        houses of unseen furniture models come with the goal in view but 1-3 m off (docs/experiments/
-        2026-12-18-efficientnet-stage1.md, section 13), and a refused stop (`stop_distance`) lets the policy
-        turn away instead of walking the rest of the way."""
+        """`stop_approach`, in place: a row that takes stop while its goal detector puts the goal more than
+        `stop_approach` metres away starts an approach: from then on it moves forward, whatever the policy
+        says, until the detector puts the goal within `stop_approach` or APPROACH_STEPS forward steps are
+        spent (`approached` counts them), and then stops. Why: the false stops of goal-cue policies in houses
+        of unseen furniture models come with the goal in view but 1-3 m off (docs/experiments/
+        2026-12-18-efficientnet-stage1.md, section 13); refusing those stops (`stop_distance`), or stepping
+        forward once and handing back, lets the policy turn away instead of walking the rest of the way (both
+        measured: false stops became time-outs). An approach ends in a stop, so it never makes a time-out."""
         if self.stop_approach <= 0 or answer is None:
             return
         for k in rows:
-            if actions[k] == STOP and answer[1][k] > self.stop_approach and approached[k] < APPROACH_STEPS:
+            far = answer[1][k] > self.stop_approach
+            if approached[k] == 0 and not (actions[k] == STOP and far):
+                continue
+            if far and approached[k] < APPROACH_STEPS:
                 actions[k] = MOVE_FORWARD
                 approached[k] += 1
+            else:
+                actions[k] = STOP
 
     def _goal_answer(self, last: TensorDict) -> tuple[list[float], list[float]] | None:
         """The detector's p(visible) and distance (metres) for each row's goal, or None without a detector."""
