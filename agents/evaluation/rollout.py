@@ -230,7 +230,9 @@ class EpisodeRunner:
         of unseen furniture models come with the goal in view but 1-3 m off (docs/experiments/
         2026-12-18-efficientnet-stage1.md, section 13); refusing those stops (`stop_distance`), or stepping
         forward once and handing back, lets the policy turn away instead of walking the rest of the way (both
-        measured: false stops became time-outs). An approach ends in a stop, so it never makes a time-out."""
+        measured: false stops became time-outs). An approach ends in a stop, so it never makes a time-out.
+        Measured with it (section 15): no outcome changes, since most such stops face an obstacle (the forward
+        steps move the agent nowhere); kept, off by default, as the measurement's tool."""
         if self.stop_approach <= 0 or answer is None:
             return
         for k in rows:
