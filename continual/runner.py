@@ -121,23 +121,20 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
         if d["decoding"] == "greedy":  # the default leaves no trace, so folders from before the option still fit
             d.pop("decoding")
             d.pop("temperature")
-        if d["stop_threshold"] == 0.0:  # likewise
-            d.pop("stop_threshold")
-        if d["stop_gate"] == 0.0:  # likewise
-            d.pop("stop_gate")
-        if d["stop_distance"] == 0.0:  # likewise
-            d.pop("stop_distance")
-        if d["stop_approach"] == 0.0:  # likewise
-            d.pop("stop_approach")
-        if d["demo_expert"] == "shortest":  # likewise
-            d.pop("demo_expert")
-        if d["length_buckets"] == 0:  # likewise
-            d.pop("length_buckets")
+        for key, default in TRACELESS_DEFAULTS.items():  # likewise
+            if d[key] == default:
+                d.pop(key)
         path = d.pop("first_stage_policy")  # likewise when None; a given checkpoint changes every result
         if path is not None:
             # its content, not its path: a moved checkpoint still resumes, one replaced in place does not
             d["first_stage_policy_sha256"] = file_sha256(path, 16) if Path(path).is_file() else None
         return d
+
+
+TRACELESS_DEFAULTS = {"stop_threshold": 0.0, "stop_gate": 0.0, "stop_distance": 0.0, "stop_approach": 0.0,
+                      "demo_expert": "shortest", "length_buckets": 0}
+"""options added after run folders existed: at these values `RunConfig.identity` leaves them out, so a folder
+written before the option resumes"""
 
 
 def validate(cfg: RunConfig) -> RunConfig:

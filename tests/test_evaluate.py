@@ -205,8 +205,9 @@ def test_an_approach_once_started_walks_until_the_goal_is_near_or_the_steps_are_
     EpisodeRunner._approach(runner, actions, ([0.9] * 6, distances), list(range(6)), approached)
     assert actions == [MOVE_FORWARD, MOVE_FORWARD, STOP, STOP, TURN_LEFT, STOP]
     assert approached == [1, 5, 4, 0, 0, APPROACH_STEPS]
-    EpisodeRunner._approach(SimpleNamespace(stop_approach=0.0), actions := [STOP], ([0.9], [3.0]), [0], [0])
-    assert actions == [STOP]
+    off = [STOP]
+    EpisodeRunner._approach(SimpleNamespace(stop_approach=0.0), off, ([0.9], [3.0]), [0], [0])
+    assert off == [STOP]
 
 
 def test_goal_cue_policies_record_what_their_detector_saw_at_the_last_action(backbones):
