@@ -108,9 +108,19 @@ class DecodingOptions:
     (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
 
     def decoding_kwargs(self) -> dict:
-        return {"decoding": self.decoding, "temperature": self.temperature, "stop_threshold": self.stop_threshold,
-                "stop_gate": self.stop_gate, "stop_distance": self.stop_distance,
-                "stop_approach": self.stop_approach}
+        """The decoding fields by name (what `config.json` and `EvalResult` store), also on a configuration
+        that inherits this group."""
+        return {f.name: getattr(self, f.name) for f in fields(DecodingOptions)}
+
+    def decoding_options(self) -> DecodingOptions:
+        """This group alone, as the rollout takes it (`evaluate_policy(..., decoding_options=...)`): one object
+        passed down evaluation, DAgger and the workers, so a new decoding option is one field here."""
+        return DecodingOptions(**self.decoding_kwargs())
+
+    @property
+    def uses_detector(self) -> bool:
+        """Whether a stop rule reads the policy's goal detector (so the policy needs goal cues)."""
+        return self.stop_gate > 0 or self.stop_distance > 0 or self.stop_approach > 0
 
 
 @dataclass

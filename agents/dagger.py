@@ -219,7 +219,7 @@ def _check(cfg: DaggerConfig) -> None:
     OnPolicyLabels(cfg.beta, cfg.continue_on_false_stop)
     if not 0.0 <= float(cfg.rollout_recolor) <= 1.0:
         raise DaggerError(f"rollout_recolor must be in [0, 1] (got {cfg.rollout_recolor})")
-    check_decoding(**cfg.decoding_kwargs())
+    check_decoding(cfg.decoding_options())
     if cfg.rollout_preset is not None:
         own, other = get_preset(cfg.preset), get_preset(cfg.rollout_preset)
         if (other.house, other.image_size, other.library) != (own.house, own.image_size, own.library):
@@ -275,7 +275,7 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     _check(cfg)
     preset = get_preset(cfg.preset)
     policy = load_policy(cfg.checkpoint)  # first: a bad checkpoint is one line before any work
-    check_stop_gate(policy, cfg.stop_gate, cfg.stop_distance, cfg.stop_approach)
+    check_stop_gate(policy, cfg.decoding_options())
     out = _prepare_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
     run_cfg = stage_data_config(cfg, arch=policy.arch)
@@ -291,7 +291,8 @@ def run_dagger(cfg: DaggerConfig, *, progress: bool = True) -> dict:
     eval_kwargs = dict(split=cfg.split, preset=cfg.preset, categories=list(stage_categories(cfg.split, cfg.stage)),
                        workers=cfg.eval_workers, max_steps=eval_max_steps, seed=cfg.seed, library=cfg.library,
                        episodes_limit=cfg.eval_episodes_per_category, progress=progress,
-                       house_range=cfg.eval_house_range, **cfg.decoding_kwargs())
+                       house_range=cfg.eval_house_range,
+                       decoding_options=cfg.decoding_options())
     rounds, caches = [], []
     for r in range(1, cfg.rounds + 1):
         round_dir = out / f"round_{r}"

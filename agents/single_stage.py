@@ -126,7 +126,7 @@ def train_single_stage(cfg: SingleStageConfig, *, progress: bool = True) -> dict
                   max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                   seed=cfg.seed, library=cfg.library, episodes_limit=cfg.eval_episodes_per_category,
                   progress=progress, house_range=cfg.eval_house_range)
-    rows = {cfg.arch: evaluate_policy(policy, backbones, **cfg.decoding_kwargs(), **kwargs)}
+    rows = {cfg.arch: evaluate_policy(policy, backbones, decoding_options=cfg.decoding_options(), **kwargs)}
     if cfg.baselines:
         rows["random"] = evaluate_policy(RandomPolicy(seed=cfg.seed), backbones, **kwargs)
         rows["forward"] = evaluate_policy(ForwardUntilBlockedPolicy(seed=cfg.seed, stop_after=FORWARD_STOP_AFTER),

@@ -88,9 +88,8 @@ def check_training_options(cfg) -> None:
     Checked before any work so that a bad value is one line, not a failure after collection or training.
     """
     check_random_start(cfg.random_start)
-    check_decoding(**cfg.decoding_kwargs())
-    uses_detector = cfg.stop_gate > 0 or cfg.stop_distance > 0 or cfg.stop_approach > 0
-    if uses_detector and not cfg.policy_overrides.get("goal_cues"):
+    check_decoding(cfg.decoding_options())
+    if cfg.uses_detector and not cfg.policy_overrides.get("goal_cues"):
         raise TrainingError("a stop gate needs a policy with goal cues (--goal-cues): its goal detector decides")
     if not isinstance(cfg.length_buckets, int) or cfg.length_buckets < 0:
         raise TrainingError(f"length_buckets must be an integer >= 0 (got {cfg.length_buckets!r})")

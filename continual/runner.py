@@ -272,7 +272,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
                                      workers=cfg.eval_workers, seed=cfg.seed, library=cfg.library,
                                      max_steps=cfg.eval_max_steps or preset.eval_max_steps,
                                      episodes_limit=cfg.eval_episodes_per_category, progress=progress,
-                                     **cfg.decoding_kwargs())
+                                     decoding_options=cfg.decoding_options())
         result = StageResult.from_eval(stage, seen, new, evaluation.per_category, train_seconds).to_json()
         result["train_steps"] = log["steps"]
         result["train_loss"] = log["final"].get("loss")

@@ -96,7 +96,7 @@ def main(args: Args) -> None:
         baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
         episodes_limit=args.episodes_limit, house_range=args.house_range, image_size=args.image_size,
-        library=args.library, seed=args.seed, **args.decoding_kwargs(), video_dir=args.video_dir,
+        library=args.library, seed=args.seed, decoding_options=args.decoding_options(), video_dir=args.video_dir,
         topdown_dir=args.topdown_dir,
         progress=args.progress and not args.json)
     print(json.dumps(result.to_json()) if args.json else format_table(result))

@@ -106,6 +106,19 @@ def test_policy_options_fill_the_overrides_and_defaults_leave_the_paper_policy()
     assert args.decoding_kwargs()["decoding"] == "sample"
 
 
+def test_decoding_options_travel_as_one_object_from_any_configuration():
+    """A configuration that inherits the group hands the rollout a plain `DecodingOptions` with its values
+    (what evaluation, DAgger and the workers take), and says whether a stop rule reads the goal detector."""
+    cfg = cli_config(RunConfig, args=["--goal-cues", "--decoding", "sample", "--temperature", "0.5",
+                                      "--stop-approach", "1.5"])
+    options = cfg.decoding_options()
+    assert type(options) is DecodingOptions
+    assert options == DecodingOptions(decoding="sample", temperature=0.5, stop_approach=1.5)
+    assert options.uses_detector and cfg.uses_detector
+    assert not DecodingOptions(stop_threshold=0.5).uses_detector
+    assert all(DecodingOptions(**{name: 0.3}).uses_detector for name in ("stop_gate", "stop_distance"))
+
+
 def help_text(config, capsys, *extras) -> str:
     with pytest.raises(SystemExit):
         cli_config(config, *extras, args=["--help"])

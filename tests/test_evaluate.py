@@ -16,6 +16,7 @@ from tiny_models import TINY_POLICY, random_heads, tiny_backbone_config
 from agents.backbones import save_backbones, small_backbones
 from agents.baselines import BaselineError, ExpertPolicy, ForwardUntilBlockedPolicy, RandomPolicy, make_baseline
 from agents.bc import load_policy, save_policy
+from agents.config import DecodingOptions
 from agents.evaluation import EvalResult, EvaluationError, evaluate_policy, format_table
 from agents.evaluation.episodes import resolve_stages
 from agents.policy import PolicyConfig
@@ -94,7 +95,7 @@ def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbon
 
     policy = cue_policy(stop_bias=30.0)
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=5, episodes_limit=2, image_size=IMAGE,
-                  progress=False, batch_envs=2, stop_gate=0.5)
+                  progress=False, batch_envs=2, decoding_options=DecodingOptions(stop_gate=0.5))
     detector = policy.encoder.goal_detector
     with torch.no_grad():
         detector.visible_bias.fill_(40.0)  # p(visible) ~ 1 whatever the frame
@@ -108,7 +109,7 @@ def test_stop_gate_takes_stop_only_where_the_goal_detector_sees_the_goal(backbon
     with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
         evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
     with pytest.raises(EvaluationError, match=r"stop gate must be in \[0, 1\)"):
-        evaluate_policy(policy, backbones, **{**kwargs, "stop_gate": 1.0})
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_gate=1.0)})
     with pytest.raises(TrainingError, match="needs a policy with goal cues"):
         check_training_options(RunConfig(stop_gate=0.3))
     assert "stop_gate" not in RunConfig().identity() and RunConfig(stop_gate=0.3).identity()["stop_gate"] == 0.3
@@ -123,7 +124,7 @@ def test_stop_distance_takes_stop_only_where_the_goal_detector_puts_the_goal_nea
 
     policy = cue_policy(stop_bias=30.0)
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=5, episodes_limit=2, image_size=IMAGE,
-                  progress=False, batch_envs=2, stop_distance=1.0)
+                  progress=False, batch_envs=2, decoding_options=DecodingOptions(stop_distance=1.0))
     detector = policy.encoder.goal_detector
     with torch.no_grad():
         detector.distance_weight.zero_()
@@ -135,12 +136,12 @@ def test_stop_distance_takes_stop_only_where_the_goal_detector_puts_the_goal_nea
     far = evaluate_policy(policy, backbones, **kwargs)
     assert all(not e.called_stop and e.steps == 5 and e.goal_distance > 1.0 for e in far.episodes)
     assert far.stop_distance == 1.0 and "puts the goal within 1 m" in format_table(far)
-    off = evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": 0.0})
+    off = evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions()})
     assert all(e.called_stop and e.steps == 1 for e in off.episodes)
     with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
         evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
     with pytest.raises(EvaluationError, match="stop distance must be a number of metres >= 0"):
-        evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": -1.0})
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_distance=-1.0)})
     with pytest.raises(TrainingError, match="needs a policy with goal cues"):
         check_training_options(RunConfig(stop_distance=1.5))
     assert "stop_distance" not in RunConfig().identity()
@@ -158,7 +159,8 @@ def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(b
 
     policy = cue_policy(stop_bias=30.0)
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=APPROACH_STEPS + 5, episodes_limit=2,
-                  image_size=IMAGE, progress=False, batch_envs=2, stop_approach=1.0)
+                  image_size=IMAGE, progress=False, batch_envs=2,
+                  decoding_options=DecodingOptions(stop_approach=1.0))
     detector = policy.encoder.goal_detector
     with torch.no_grad():
         detector.distance_weight.zero_()
@@ -174,14 +176,15 @@ def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(b
     assert all(e.called_stop and e.steps == 1 and e.approach_steps == 0 for e in near.episodes)
     with torch.no_grad():
         detector.distance_bias.fill_(8.0)
-    off = evaluate_policy(policy, backbones, **{**kwargs, "stop_approach": 0.0})
+    off = evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions()})
     assert all(e.called_stop and e.steps == 1 and e.approach_steps == 0 for e in off.episodes)
     with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
         evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
     with pytest.raises(EvaluationError, match="stop approach must be a number of metres >= 0"):
-        evaluate_policy(policy, backbones, **{**kwargs, "stop_approach": -1.0})
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_approach=-1.0)})
     with pytest.raises(EvaluationError, match="choose one of stop distance and stop approach"):
-        evaluate_policy(policy, backbones, **{**kwargs, "stop_distance": 1.0})
+        both = DecodingOptions(stop_approach=1.0, stop_distance=1.0)
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": both})
     with pytest.raises(TrainingError, match="needs a policy with goal cues"):
         check_training_options(RunConfig(stop_approach=1.5))
     assert "stop_approach" not in RunConfig().identity()
@@ -198,7 +201,7 @@ def test_an_approach_once_started_walks_until_the_goal_is_near_or_the_steps_are_
     from agents.evaluation.rollout import APPROACH_STEPS, EpisodeRunner
     from cnav_sapien.constants import MOVE_FORWARD, TURN_LEFT
 
-    runner = SimpleNamespace(stop_approach=1.0)
+    runner = SimpleNamespace(decoding=DecodingOptions(stop_approach=1.0))
     actions = [STOP, TURN_LEFT, TURN_LEFT, STOP, TURN_LEFT, STOP]
     distances = [3.0, 3.0, 0.5, 0.5, 3.0, 3.0]
     approached = [0, 4, 4, 0, 0, APPROACH_STEPS]
@@ -206,7 +209,7 @@ def test_an_approach_once_started_walks_until_the_goal_is_near_or_the_steps_are_
     assert actions == [MOVE_FORWARD, MOVE_FORWARD, STOP, STOP, TURN_LEFT, STOP]
     assert approached == [1, 5, 4, 0, 0, APPROACH_STEPS]
     off = [STOP]
-    EpisodeRunner._approach(SimpleNamespace(stop_approach=0.0), off, ([0.9], [3.0]), [0], [0])
+    EpisodeRunner._approach(SimpleNamespace(decoding=DecodingOptions()), off, ([0.9], [3.0]), [0], [0])
     assert off == [STOP]
 
 
@@ -262,7 +265,8 @@ def test_sampled_decoding_is_seeded_per_episode(backbones):
     policy = walking_policy("rnn")
     kwargs = dict(split="hm3d", preset="tiny", categories=["bed", "toilet"], max_steps=10, episodes_limit=2,
                   image_size=IMAGE, progress=False)
-    runs = [evaluate_policy(policy, backbones, decoding="sample", temperature=5.0, **kwargs, **extra)
+    sample = DecodingOptions(decoding="sample", temperature=5.0)
+    runs = [evaluate_policy(policy, backbones, decoding_options=sample, **kwargs, **extra)
             for extra in ({"batch_envs": 1}, {"batch_envs": 3, "workers": 2}, {"batch_envs": 2, "seed": 7})]
     greedy = evaluate_policy(policy, backbones, batch_envs=2, **kwargs)
     episodes = [[(e.path_length, e.distance_to_goal) for e in r.episodes] for r in (*runs, greedy)]
@@ -270,10 +274,10 @@ def test_sampled_decoding_is_seeded_per_episode(backbones):
     assert episodes[0] != episodes[2] and episodes[0] != episodes[3]
     assert runs[0].decoding == "sample" and runs[0].temperature == 5.0 and greedy.decoding == "greedy"
     assert "sampled actions at temperature 5" in format_table(runs[0])
-    for bad, message in (({"decoding": "beam"}, "decoding must be one of greedy, sample"),
-                         ({"decoding": "sample", "temperature": 0.0}, "temperature must be > 0")):
+    for bad, message in ((DecodingOptions(decoding="beam"), "decoding must be one of greedy, sample"),
+                         (DecodingOptions(decoding="sample", temperature=0.0), "temperature must be > 0")):
         with pytest.raises(EvaluationError, match=message):
-            evaluate_policy(policy, backbones, batch_envs=1, **kwargs, **bad)
+            evaluate_policy(policy, backbones, batch_envs=1, decoding_options=bad, **kwargs)
 
 
 def test_stop_threshold_overrides_unsure_stops(backbones):
@@ -287,12 +291,12 @@ def test_stop_threshold_overrides_unsure_stops(backbones):
                   progress=False, batch_envs=2)
     free = evaluate_policy(policy, backbones, **kwargs)
     assert all(e.called_stop and e.steps == 1 and 0.5 < e.stop_prob < 0.9999 for e in free.episodes)
-    held = evaluate_policy(policy, backbones, stop_threshold=0.9999, **kwargs)
+    held = evaluate_policy(policy, backbones, decoding_options=DecodingOptions(stop_threshold=0.9999), **kwargs)
     assert all(not e.called_stop and e.steps == 6 and e.stop_prob < 0.9999 for e in held.episodes)
     assert held.stop_threshold == 0.9999 and "stop only at p(stop) >= 0.9999" in format_table(held)
     for bad in (-0.1, 1.0):
         with pytest.raises(EvaluationError, match=r"stop threshold must be in \[0, 1\)"):
-            evaluate_policy(policy, backbones, stop_threshold=bad, **kwargs)
+            evaluate_policy(policy, backbones, decoding_options=DecodingOptions(stop_threshold=bad), **kwargs)
 
 
 def test_baselines_run_and_do_not_depend_on_batching():

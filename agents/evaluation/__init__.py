@@ -6,7 +6,8 @@ policy's *own* actions take it; only rolling it out in the simulator measures SR
 Per step, for every running episode: the frozen backbones encode the RGB-D frame (`encode_frames`),
 a `BevMapper` accumulates the egocentric map (bev arch), the step observations go into one TensorDict,
 `policy.act` returns logits and the action is their argmax (`decoding="greedy"`, the default, as the paper
-evaluates) or, with `decoding="sample"`, a draw from softmax(logits / temperature) by a generator seeded with
+evaluates) or, with `decoding="sample"` (the fields of `agents.config.DecodingOptions`, passed as one
+`decoding_options`), a draw from softmax(logits / temperature) by a generator seeded with
 the episode's seed (so sampled episodes are reproducible too, whatever the grouping or number of workers;
 imitation-learned ObjectNav agents are often rolled out this way, e.g. Habitat-Web, because sampling breaks
 the loops and premature stops a greedy policy repeats). An episode ends when the policy

@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 from tensordict import TensorDict
 
+from agents.config import DecodingOptions
 from cnav_sapien.constants import NAV
 from cnav_sapien.episodes import Episode, save_episodes
 
@@ -41,8 +42,7 @@ def evaluate_policy(
     stages: Sequence[int] | None = None, workers: int = 1, max_steps: int = NAV.max_episode_steps, seed: int = 0,
     video_dir: str | Path | None = None, topdown_dir: str | Path | None = None, episodes_limit: int | None = None,
     library: str | None = None, progress: bool = True, image_size: int | None = None, batch_envs: int = 4,
-    house_range: str = "eval", decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-    stop_gate: float = 0.0, stop_distance: float = 0.0, stop_approach: float = 0.0,
+    house_range: str = "eval", decoding_options: DecodingOptions | None = None,
 ) -> EvalResult:
     """Roll `policy` out on the eval-house episodes of `categories` and return the metrics.
 
@@ -61,6 +61,8 @@ def evaluate_policy(
         house_range: "eval" (unseen houses: every reported number), "val" (unseen houses with the train
             furniture models: for choosing settings, and to tell new-house from new-model failures) or "train"
             (the demonstration episodes of the train houses: how well the policy fits its own data).
+        decoding_options: how actions are picked (`agents.config.DecodingOptions`; None: greedy, no stop
+            rule). Its fields:
         decoding: "greedy" (argmax, the default) or "sample" (softmax(logits / temperature), one generator
             per episode seeded by its `episode_seed`); temperature: > 0, used by "sample" only.
         stop_threshold: in [0, 1): `stop` is only taken where its probability (softmax at temperature 1) is at
@@ -87,16 +89,15 @@ def evaluate_policy(
     check_compatible(policy, backbones, max_steps)
     if house_range not in EVAL_HOUSE_RANGES:
         raise EvaluationError(f"house_range must be one of {', '.join(EVAL_HOUSE_RANGES)}, got {house_range!r}")
-    check_decoding(decoding, temperature, stop_threshold, stop_gate, stop_distance, stop_approach)
-    check_stop_gate(policy, stop_gate, stop_distance, stop_approach)
+    decoding_options = decoding_options or DecodingOptions()
+    check_decoding(decoding_options)
+    check_stop_gate(policy, decoding_options)
     episodes = eval_episodes(split, preset, stages, categories, library=library, episodes_limit=episodes_limit,
                              house_range=house_range)
     records, _, seconds, timing = rollout_episodes(
         policy, backbones, episodes, split=split, preset=preset, workers=workers, max_steps=max_steps, seed=seed,
         video_dir=video_dir, topdown_dir=topdown_dir, library=library, progress=progress, image_size=image_size,
-        batch_envs=batch_envs, house_range=house_range, decoding=decoding, temperature=temperature,
-        stop_threshold=stop_threshold, stop_gate=stop_gate, stop_distance=stop_distance,
-        stop_approach=stop_approach)
+        batch_envs=batch_envs, house_range=house_range, decoding_options=decoding_options)
     per_category, sr, spl, soft_spl = aggregate(records, categories)
     return EvalResult(
         policy=policy_name(policy), split=split, preset=preset, stages=list(stages), categories=list(categories),
@@ -105,22 +106,26 @@ def evaluate_policy(
         steps=sum(r.steps for r in records),
         videos=[str(Path(video_dir) / f"{e.episode_id}.mp4") for e in episodes] if video_dir else [],
         topdowns=[str(Path(topdown_dir) / f"{e.episode_id}.png") for e in episodes] if topdown_dir else [],
-        house_range=house_range, decoding=decoding, temperature=float(temperature),
-        stop_threshold=float(stop_threshold), stop_gate=float(stop_gate), stop_distance=float(stop_distance),
-        stop_approach=float(stop_approach), timing_s={k: round(v, 2) for k, v in timing.items()})
+        house_range=house_range, **_recorded(decoding_options), timing_s={k: round(v, 2) for k, v in timing.items()})
+
+
+def _recorded(options: DecodingOptions) -> dict[str, Any]:
+    """The decoding fields as `EvalResult` stores them (numbers as floats, so the JSON reads the same whether
+    a flag was given as 1 or 1.0)."""
+    return {k: v if isinstance(v, str) else float(v) for k, v in options.decoding_kwargs().items()}
 
 
 def rollout_episodes(
     policy: RolloutPolicy, backbones, episodes: Sequence[Episode], *, split: str, preset: str, workers: int = 1,
     max_steps: int = NAV.max_episode_steps, seed: int = 0, video_dir: str | Path | None = None,
     topdown_dir: str | Path | None = None, library: str | None = None, progress: bool = True,
-    image_size: int = 128, batch_envs: int = 4, house_range: str = "eval", decoding: str = "greedy",
-    temperature: float = 1.0, stop_threshold: float = 0.0, stop_gate: float = 0.0, stop_distance: float = 0.0,
-    stop_approach: float = 0.0, labels: StepLabels | None = None, expert: str = "shortest", desc: str | None = None,
-    recolor_objects: float = 0.0,
+    image_size: int = 128, batch_envs: int = 4, house_range: str = "eval",
+    decoding_options: DecodingOptions | None = None, labels: StepLabels | None = None, expert: str = "shortest",
+    desc: str | None = None, recolor_objects: float = 0.0,
 ) -> Rollout:
     """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
-    `labels` is given, the wall seconds and where the workers' time went (`Rollout`). `evaluate_policy` and
+    `labels` is given, the wall seconds and where the workers' time went (`Rollout`); `decoding_options` as in
+    `evaluate_policy`. `evaluate_policy` and
     the on-policy collection of `agents.dagger` both go through here, so they roll out identically.
     `recolor_objects`: each object of the houses gets random part colours with this probability (the env's
     domain randomisation; DAgger's `rollout_recolor`)."""
@@ -135,9 +140,7 @@ def rollout_episodes(
                          library=library, batch_envs=min(batch_envs, len(episodes)), max_steps=max_steps,
                          video_dir=None if video_dir is None else str(video_dir),
                          topdown_dir=None if topdown_dir is None else str(topdown_dir), house_range=house_range,
-                         decoding=decoding, temperature=temperature, stop_threshold=stop_threshold,
-                         stop_gate=stop_gate, stop_distance=stop_distance, stop_approach=stop_approach,
-                         labels=labels, expert=expert,
+                         decoding_options=decoding_options or DecodingOptions(), labels=labels, expert=expert,
                          recolor_objects=recolor_objects)
     os.environ.setdefault("LP_NUM_THREADS", "1")
     bar = tqdm(total=len(episodes), desc=desc or f"eval {policy_name(policy)}", disable=not progress)

@@ -14,6 +14,7 @@ from typing import Protocol
 import torch
 from tensordict import TensorDict
 
+from agents.config import DecodingOptions
 from cnav_sapien.constants import ENV_ID, MOVE_FORWARD, NAV, NUM_ACTIONS, STOP
 from cnav_sapien.episodes import Episode
 
@@ -55,34 +56,33 @@ def policy_name(policy: RolloutPolicy) -> str:
     return str(getattr(policy, "label", None) or getattr(policy, "arch", None) or type(policy).__name__)
 
 
-def check_decoding(decoding: str, temperature: float, stop_threshold: float = 0.0, stop_gate: float = 0.0,
-                   stop_distance: float = 0.0, stop_approach: float = 0.0) -> None:
+def check_decoding(options: DecodingOptions) -> None:
     """One-line refusal of an unknown decoding, a temperature that is not a positive finite number, a stop
     threshold or stop gate outside [0, 1), a stop distance or approach distance that is not a finite number
     >= 0, or both of them (a stop the distance gate refuses never reaches the approach)."""
-    if decoding not in DECODINGS:
-        raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
-    if not (math.isfinite(float(temperature)) and float(temperature) > 0):
-        raise EvaluationError(f"temperature must be > 0, got {temperature}")
-    if not 0.0 <= float(stop_threshold) < 1.0:
-        raise EvaluationError(f"stop threshold must be in [0, 1), got {stop_threshold}")
-    if not 0.0 <= float(stop_gate) < 1.0:
-        raise EvaluationError(f"stop gate must be in [0, 1), got {stop_gate}")
-    if not (math.isfinite(float(stop_distance)) and float(stop_distance) >= 0):
-        raise EvaluationError(f"stop distance must be a number of metres >= 0, got {stop_distance}")
-    if not (math.isfinite(float(stop_approach)) and float(stop_approach) >= 0):
-        raise EvaluationError(f"stop approach must be a number of metres >= 0, got {stop_approach}")
-    if float(stop_distance) > 0 and float(stop_approach) > 0:
+    o = options
+    if o.decoding not in DECODINGS:
+        raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {o.decoding!r}")
+    if not (math.isfinite(float(o.temperature)) and float(o.temperature) > 0):
+        raise EvaluationError(f"temperature must be > 0, got {o.temperature}")
+    if not 0.0 <= float(o.stop_threshold) < 1.0:
+        raise EvaluationError(f"stop threshold must be in [0, 1), got {o.stop_threshold}")
+    if not 0.0 <= float(o.stop_gate) < 1.0:
+        raise EvaluationError(f"stop gate must be in [0, 1), got {o.stop_gate}")
+    if not (math.isfinite(float(o.stop_distance)) and float(o.stop_distance) >= 0):
+        raise EvaluationError(f"stop distance must be a number of metres >= 0, got {o.stop_distance}")
+    if not (math.isfinite(float(o.stop_approach)) and float(o.stop_approach) >= 0):
+        raise EvaluationError(f"stop approach must be a number of metres >= 0, got {o.stop_approach}")
+    if float(o.stop_distance) > 0 and float(o.stop_approach) > 0:
         raise EvaluationError("choose one of stop distance and stop approach (a stop the distance refuses is "
                               "never approached)")
 
 
-def check_stop_gate(policy: RolloutPolicy, stop_gate: float, stop_distance: float = 0.0,
-                    stop_approach: float = 0.0) -> None:
+def check_stop_gate(policy: RolloutPolicy, options: DecodingOptions) -> None:
     """A stop gate (on p(visible) or on distance) or a stop approach needs the policy's goal detector (goal
     cues); one line for a policy without one."""
     detector = getattr(getattr(policy, "encoder", None), "goal_detector", None)
-    if (stop_gate > 0 or stop_distance > 0 or stop_approach > 0) and detector is None:
+    if options.uses_detector and detector is None:
         raise EvaluationError(f"a stop gate needs a policy with goal cues (its goal detector decides); "
                               f"{policy_name(policy)} has none")
 
@@ -115,9 +115,8 @@ class EpisodeRunner:
     def __init__(self, policy: RolloutPolicy, backbones, *, episodes_path: str, image_size: int, preset: str,
                  split: str, library: str | None, batch_envs: int, max_steps: int,
                  video_dir: str | None = None, topdown_dir: str | None = None, house_range: str = "eval",
-                 decoding: str = "greedy", temperature: float = 1.0, stop_threshold: float = 0.0,
-                 stop_gate: float = 0.0, stop_distance: float = 0.0, stop_approach: float = 0.0,
-                 labels: StepLabels | None = None, expert: str = "shortest", recolor_objects: float = 0.0):
+                 decoding_options: DecodingOptions | None = None, labels: StepLabels | None = None,
+                 expert: str = "shortest", recolor_objects: float = 0.0):
         import gymnasium as gym
 
         import cnav_sapien  # noqa: F401  (registers the env)
@@ -125,9 +124,8 @@ class EpisodeRunner:
         self.policy = policy
         self.backbones = backbones
         self.max_steps = max_steps
-        self.decoding = decoding
-        self.temperature = float(temperature)
-        self.stop_threshold = float(stop_threshold)
+        self.decoding = decoding_options or DecodingOptions()
+        check_decoding(self.decoding)
         self.needs_features = getattr(policy, "needs_features", True)
         self.needs_depth = getattr(policy, "needs_depth", False)  # map agents: raw depth, tilt, active rows
         self.labels = labels
@@ -135,10 +133,7 @@ class EpisodeRunner:
         self.bev = getattr(policy, "arch", None) == "bev"
         encoder = getattr(policy, "encoder", None)
         self.detector = getattr(encoder, "goal_detector", None)  # goal-cue policies: recorded per episode
-        self.stop_gate = float(stop_gate)
-        self.stop_distance = float(stop_distance)
-        self.stop_approach = float(stop_approach)
-        check_stop_gate(policy, self.stop_gate, self.stop_distance, self.stop_approach)
+        check_stop_gate(policy, self.decoding)
         self.trajectories: list[TensorDict] = []  # with `labels`: those of the last group, in its order
         self.video_dir = Path(video_dir) if video_dir else None
         self.topdown_dir = Path(topdown_dir) if topdown_dir else None
@@ -204,20 +199,21 @@ class EpisodeRunner:
         each row's p(stop). Rows whose p(stop) is under `stop_threshold`, whose goal detector's p(visible)
         is under `stop_gate`, or whose detector distance (`answer`: p(visible), metres) is over
         `stop_distance`, choose among the other actions."""
+        d = self.decoding
         logits = logits.detach().float().cpu()
         stop_probs = torch.softmax(logits, dim=-1)[:, STOP]
-        if self.stop_threshold > 0:
+        if d.stop_threshold > 0:
             logits = logits.clone()
-            logits[stop_probs < self.stop_threshold, STOP] = -math.inf
-        if self.stop_gate > 0 and answer is not None:
+            logits[stop_probs < d.stop_threshold, STOP] = -math.inf
+        if d.stop_gate > 0 and answer is not None:
             logits = logits.clone()
-            logits[torch.tensor(answer[0]) < self.stop_gate, STOP] = -math.inf
-        if self.stop_distance > 0 and answer is not None:
+            logits[torch.tensor(answer[0]) < d.stop_gate, STOP] = -math.inf
+        if d.stop_distance > 0 and answer is not None:
             logits = logits.clone()
-            logits[torch.tensor(answer[1]) > self.stop_distance, STOP] = -math.inf
+            logits[torch.tensor(answer[1]) > d.stop_distance, STOP] = -math.inf
         if generators is None:
             return logits.argmax(-1).tolist(), stop_probs.tolist()
-        probs = torch.softmax(logits / self.temperature, dim=-1)
+        probs = torch.softmax(logits / float(d.temperature), dim=-1)
         return ([int(torch.multinomial(probs[k], 1, generator=g)) for k, g in enumerate(generators)],
                 stop_probs.tolist())
 
@@ -233,10 +229,11 @@ class EpisodeRunner:
         measured: false stops became time-outs). An approach ends in a stop, so it never makes a time-out.
         Measured with it (section 15): no outcome changes, since most such stops face an obstacle (the forward
         steps move the agent nowhere); kept, off by default, as the measurement's tool."""
-        if self.stop_approach <= 0 or answer is None:
+        reach = self.decoding.stop_approach
+        if reach <= 0 or answer is None:
             return
         for k in rows:
-            far = answer[1][k] > self.stop_approach
+            far = answer[1][k] > reach
             if approached[k] == 0 and not (actions[k] == STOP and far):
                 continue
             if far and approached[k] < APPROACH_STEPS:
@@ -284,7 +281,8 @@ class EpisodeRunner:
         self.timing["reset"] += time.perf_counter() - start
         seeds_t = torch.tensor([s & 0x7FFF_FFFF_FFFF_FFFF for s in seeds], dtype=torch.int64)
         mapper = BevMapper(n) if self.bev else None
-        generators = [torch.Generator().manual_seed(int(s)) for s in seeds_t] if self.decoding == "sample" else None
+        sample = self.decoding.decoding == "sample"
+        generators = [torch.Generator().manual_seed(int(s)) for s in seeds_t] if sample else None
         state = self.policy.initial_state(n)
         active = [True] * n
         steps = [0] * n
