@@ -125,8 +125,8 @@ def rollout_episodes(
 ) -> Rollout:
     """Play `episodes` (of `house_range` houses) with `policy`: their records, the recorded trajectories when
     `labels` is given, the wall seconds and where the workers' time went (`Rollout`); `decoding_options` as in
-    `evaluate_policy`. `evaluate_policy` and
-    the on-policy collection of `agents.dagger` both go through here, so they roll out identically.
+    `evaluate_policy`. `evaluate_policy` and the on-policy collection of `agents.dagger` both go through here,
+    so they roll out identically.
     `recolor_objects`: each object of the houses gets random part colours with this probability (the env's
     domain randomisation; DAgger's `rollout_recolor`)."""
     from tqdm import tqdm
