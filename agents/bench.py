@@ -47,8 +47,9 @@ def bench_encoders(named_backbones: dict, *, frames: int = 128, threads: tuple[i
 
     import cnav_sapien  # noqa: F401  (registers the env)
     from cnav_sapien.bench import raw_render_rate
+    from cnav_sapien.constants import ENV_ID
 
-    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1])
+    env = gym.make(ENV_ID, preset=preset, house_range="eval", stages=[1])
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     rgb, depth = [], []

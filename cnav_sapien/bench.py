@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from .constants import ENV_ID
 from .envs.culling import FrustumCuller
 from .libraries import get_library
 from .scenes.spec import SceneSpec
@@ -84,7 +85,7 @@ def bench_env(image_size: int = 128, steps: int = 50, preset: str = "tiny", libr
     rounds' ratios, so load from other processes cancels out."""
     import cnav_sapien  # noqa: F401  (registers the env)
 
-    env = gym.make("CNavObjectNav-v1", preset=preset, house_range="eval", stages=[1], image_size=image_size,
+    env = gym.make(ENV_ID, preset=preset, house_range="eval", stages=[1], image_size=image_size,
                    library=library)
     env.reset(seed=0)
     env_rates, raw_rates, unculled_rates = [], [], []

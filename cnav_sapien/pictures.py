@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from .constants import MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT  # noqa: E402
+from .constants import ENV_ID, MOVE_FORWARD, NAV, STOP, TURN_LEFT, TURN_RIGHT  # noqa: E402
 from .episodes import Episode  # noqa: E402
 from .expert import ShortestPathExpert  # noqa: E402
 from .geodesic import object_footprints  # noqa: E402
@@ -133,7 +133,7 @@ def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split:
     top = draw_topdown(house, episode, out_dir / f"house_{seed}_topdown.png")
     episodes_file = out_dir / f".episode_{seed}.json"
     save_episodes(episodes_file, [episode])
-    env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+    env = gym.make(ENV_ID, split=split, preset=preset, house_range=house_range,
                    episodes_path=str(episodes_file), image_size=image_size, library=library, expert_observation=True)
     obs, _ = env.reset(seed=0)
     rgbs, depths = [obs["rgb"][0].numpy()], [obs["depth"][0].numpy()]
@@ -150,7 +150,7 @@ def render_scene_pictures(seed: int, out_dir: Path, preset: str = "tiny", split:
                         out_dir / f"house_{seed}_frames.png")
     rooms = room_view_episodes(house, split, house_range)
     save_episodes(episodes_file, rooms)
-    env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+    env = gym.make(ENV_ID, split=split, preset=preset, house_range=house_range,
                    episodes_path=str(episodes_file), image_size=image_size, library=library)
     views = [env.reset(options={"episode_index": i})[0] for i in range(len(rooms))]
     env.close()
@@ -250,7 +250,7 @@ def render_object_views(preset: str, house_range: str, categories: tuple[str, ..
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "views.json"
         save_episodes(path, episodes)
-        env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range=house_range,
+        env = gym.make(ENV_ID, split=split, preset=preset, house_range=house_range,
                        episodes_path=str(path), library=library)
         base = env.unwrapped
         frames, names = [], []

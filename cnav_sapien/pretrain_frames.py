@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .constants import CATEGORY_IDS, NAV, NUM_CATEGORIES
+from .constants import CATEGORY_IDS, ENV_ID, NAV, NUM_CATEGORIES
 from .episodes import Episode, generate_episodes, save_episodes
 from .presets import get_preset
 
@@ -60,7 +60,7 @@ def render_pretrain_frames(preset: str, frames: int, *, per_category: int | None
     name = f"{preset}_episodes.json" if house_range == "pretrain" else f"{preset}_{house_range}_episodes.json"
     path = data_root() / "pretrain" / name
     save_episodes(path, episodes)
-    env = gym.make("CNavObjectNav-v1", preset=preset, house_range=house_range, episodes_path=str(path),
+    env = gym.make(ENV_ID, preset=preset, house_range=house_range, episodes_path=str(path),
                    expert_observation=True, library=p.library, recolor_objects=recolor)
     base = env.unwrapped
     rng = np.random.default_rng(seed)

@@ -21,6 +21,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from ..constants import ENV_ID
 from ..episodes import Episode, get_episodes
 from ..presets import get_preset
 from .collect import check_collect_args, collect_demos
@@ -71,7 +72,7 @@ def bench_collect(split: str = "hm3d", preset: str = "tiny", stages: Sequence[in
     library = library or get_preset(preset).library
     episodes = {s: get_episodes(split, s, "train", preset, library=library) for s in stages}
     offsets = dict(zip(stages, np.cumsum([0] + [len(episodes[s]) for s in stages[:-1]]).tolist(), strict=True))
-    env = gym.make("CNavObjectNav-v1", split=split, preset=preset, house_range="train", stages=list(stages),
+    env = gym.make(ENV_ID, split=split, preset=preset, house_range="train", stages=list(stages),
                    library=library)
     load = [os.getloadavg()[0]]
     runs: dict[int, list[dict]] = {w: [] for w in workers}
