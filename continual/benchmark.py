@@ -150,7 +150,8 @@ def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus
                cpus_per_run: float | None = None) -> dict[str, str]:
     """Run `configs` as Ray tasks (skipping finished ones); returns {failed run: error}. Joins the cluster at
     `address`, else uses an already started Ray, else starts a local one with `num_cpus` (default: all) and
-    stops it at the end. A config whose `first_stage_from` is another config's folder waits for that task.
+    stops it at the end. A config whose `first_stage_from` is another config's folder waits for that task (a
+    folder outside the grid, e.g. a committed run, is there already).
     A strategy registered at run time must be importable on every node (`worker_import_paths`)."""
     from .strategies import worker_import_paths
 
@@ -164,12 +165,14 @@ def run_on_ray(configs: list[RunConfig], *, address: str | None = None, num_cpus
         task = ray.remote(_ray_task)
         refs: dict[str, Any] = {}
         after: dict[str, str] = {}
+        folders = {Path(c.out) / c.name(): c.name() for c in configs}
         for cfg in configs:
             name = cfg.name()
             if run_finished(cfg):
                 print(f"skip {name}: finished")
                 continue
-            source = Path(cfg.first_stage_from).name if cfg.first_stage_from else None
+            # the source's task, when the folder is one of this grid's (not, e.g., a committed run elsewhere)
+            source = folders.get(Path(cfg.first_stage_from)) if cfg.first_stage_from else None
             waits = [refs[source]] if source in refs else []
             if waits:
                 after[name] = source
@@ -202,23 +205,24 @@ def format_minutes(minutes: float | None) -> str:
     return f"about {minutes:.0f} min" if minutes < 120 else f"about {minutes / 60:.0f} h"
 
 
-def first_stage_checkpoint(template: str, *, arch: str, seed: int) -> str:
-    """The stage-1 checkpoint of one run of a grid: `template` with `{arch}` and `{seed}` filled (a grid of
-    several seeds needs one checkpoint per seed, e.g. `.../bev_..._s{seed}_eval/policy.pt`); one line for any
-    other placeholder."""
+def fill_run_template(template: str, *, arch: str, seed: int, option: str = "first_stage_policy") -> str:
+    """One run's path from a grid's path template: `template` with `{arch}` and `{seed}` filled (a grid of
+    several seeds needs one stage-1 checkpoint per seed, e.g. `.../bev_..._s{seed}_eval/policy.pt`, and one
+    stage-1 source folder per seed); one line naming `option` for any other placeholder."""
     try:
         return template.format(arch=arch, seed=seed)
     except (KeyError, IndexError, ValueError) as e:
-        raise GridError(f"first_stage_policy {template!r}: only {{arch}} and {{seed}} can be filled in ({e})") from None
+        raise GridError(f"{option} {template!r}: only {{arch}} and {{seed}} can be filled in ({e})") from None
 
 
 def grid_configs(archs: list[str], methods: list[str], *, split: str = "hm3d", preset: str = "small",
                  seeds: list[int] | None = None, out: str = "runs", base: RunConfig | None = None,
-                 first_stage_policy: str | None = None) -> list[RunConfig]:
+                 first_stage_policy: str | None = None, first_stage_from: str | None = None) -> list[RunConfig]:
     """The validated `RunConfig` of every (arch, method, seed) of a grid, in that order; `base` supplies the
     rest. rnn + lora is skipped with a note (the paper reports none), any other bad entry raises.
-    `first_stage_policy`: a checkpoint template (`first_stage_checkpoint`) that stands in for stage 1 of every
-    run (`RunConfig.first_stage_policy`)."""
+    `first_stage_policy`: a checkpoint template (`fill_run_template`) that stands in for stage 1 of every
+    run (`RunConfig.first_stage_policy`); `first_stage_from`: a template of the run folder each run adopts
+    stage 1 from (`RunConfig.first_stage_from`)."""
     from .strategies import StrategyError
 
     base = base or RunConfig()
@@ -227,10 +231,12 @@ def grid_configs(archs: list[str], methods: list[str], *, split: str = "hm3d", p
         for entry in methods:
             method, ablations = parse_method(entry)
             for seed in seeds or [0]:
-                start = first_stage_checkpoint(first_stage_policy, arch=arch, seed=seed) if first_stage_policy \
+                start = fill_run_template(first_stage_policy, arch=arch, seed=seed) if first_stage_policy \
                     else base.first_stage_policy
+                source = fill_run_template(first_stage_from, arch=arch, seed=seed, option="first_stage_from") \
+                    if first_stage_from else base.first_stage_from
                 cfg = replace(base, arch=arch, method=method, split=split, preset=preset, seed=seed, out=out,
-                              ablations=ablations, first_stage_policy=start)
+                              ablations=ablations, first_stage_policy=start, first_stage_from=source)
                 try:
                     validate(cfg)
                 except StrategyError as e:
@@ -247,7 +253,7 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                   base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
                   ray_address: str | None = None, ray_cpus: int | None = None,
                   cpus_per_run: float | None = None, max_minutes: float | None = None,
-                  first_stage_policy: str | None = None) -> Path:
+                  first_stage_policy: str | None = None, first_stage_from: str | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
     comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
     or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
@@ -256,7 +262,10 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     skipped with a note. `share_first_stage`: stage 1 is plain BC for every method, so per (arch, seed) only the
     first entry trains it and the others adopt it (`RunConfig.first_stage_from`); those sources run first.
     `first_stage_policy`: every run starts from a given stage-1 checkpoint (`{arch}` / `{seed}` filled in, see
-    `first_stage_checkpoint`); with `share_first_stage` only the first entry per (arch, seed) evaluates it.
+    `fill_run_template`); with `share_first_stage` only the first entry per (arch, seed) evaluates it.
+    `first_stage_from`: every run adopts stage 1 from this run folder (a template like `first_stage_policy`'s;
+    with `first_stage_policy`, a committed run folder of another method serves), so no run evaluates stage 1;
+    not together with `share_first_stage`.
     `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
     `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written.
     `max_minutes`: refuse (`GridError`, before anything runs) a grid whose `estimate_minutes` is longer or
@@ -269,10 +278,13 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
         raise GridError(f"workers must be >= 1 (got {workers})")
     if use_ray and workers > 1:
         raise GridError("give --workers or --ray, not both (Ray schedules the runs on its CPUs)")
+    if share_first_stage and first_stage_from:
+        raise GridError("give --share-first-stage or --first-stage-from, not both (the folder gives every run its "
+                        "stage 1)")
     if use_ray:
         import_ray()  # the one-line error before any work
     configs = grid_configs(archs, methods, split=split, preset=preset, seeds=seeds, out=out, base=base,
-                           first_stage_policy=first_stage_policy)
+                           first_stage_policy=first_stage_policy, first_stage_from=first_stage_from)
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
     if max_minutes is not None:

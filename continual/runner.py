@@ -94,7 +94,9 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
     """the run folder's name (None: <arch>__<method>__<split>__<preset>__<seed>, see --out)"""
     first_stage_from: str | None = None
     """a run folder of the same configuration but another method whose finished stage 1 this run adopts
-    instead of training it again (stage 1 is plain BC for every method); done.json records it"""
+    instead of training it again (stage 1 is plain BC for every method); done.json records it. With
+    first_stage_policy it may be a committed run folder (benchmarks/<split>-<preset>/<run>: no policy in it,
+    the checkpoint is the policy), so the checkpoint is not evaluated again"""
     first_stage_policy: str | None = None
     """a policy checkpoint (e.g. a DAgger round's policy.pt) that stands in for stage 1: evaluated, the
     method's stage-1 hooks run on it, no training; it must match the run's arch, policy options (e.g.
@@ -222,6 +224,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     detector = goal_detector_for(cfg)
     first_policy = load_first_stage_policy(cfg, backbones) if cfg.first_stage_policy else None  # before any work
     run_dir = prepare_run_dir(cfg, backbone_id(backbones))
+    if cfg.first_stage_from and not (run_dir / "stage_1" / "done.json").exists():
+        check_first_stage_source(cfg, Path(cfg.first_stage_from), backbone_id(backbones))  # before any work
     policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
                              **_strategy_options(cfg, preset))
@@ -246,7 +250,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
         if k == 0 and cfg.first_stage_from:
             policy, result = adopt_first_stage(cfg, Path(cfg.first_stage_from), strategy, data, stage_dir,
-                                               backbone_id(backbones))
+                                               backbone_id(backbones), given_policy=first_policy)
             stage_results.append(result)
             print(f"stage 1 ({stage}: {', '.join(new)}) adopted from {cfg.first_stage_from}: SR {result['sr']:.1f}")
             continue
@@ -320,7 +324,8 @@ FIRST_STAGE_FREE_FIELDS = ("method", "ablations")
 """identity fields in which a run may differ from the run whose first stage it adopts"""
 
 
-def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: Path, backbones_id: str):
+def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: Path, backbones_id: str,
+                      given_policy=None):
     """Take the finished first stage of the run folder `source` instead of training it again.
 
     Why this is exact: at stage 0 every strategy whose `first_stage_is_plain_bc()` is true trains plain
@@ -332,31 +337,60 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     when either strategy's first stage is not plain BC. Later stages start from a fresh process RNG, as after
     any resume. `done.json` records the source. A run with a `first_stage_policy` adopts only from a run that
     started from a checkpoint of the same content (its sha256 is in both identities), so a grid evaluates a
-    given stage-1 checkpoint once per seed."""
-    config_path = source / "config.json"
-    done_path = source / "stage_1" / "done.json"
-    if not config_path.exists() or not done_path.exists():
-        raise RunError(f"first_stage_from {source}: not a run folder with a finished stage 1 "
-                       f"(needs {config_path.name} and stage_1/done.json)")
-    mismatch = config_mismatch(json.loads(config_path.read_text()), cfg, backbones_id, ignore=FIRST_STAGE_FREE_FIELDS)
-    if mismatch:
-        raise RunError(f"first_stage_from {source} {mismatch}")
-    try:
-        source_strategy = load_strategy(source / "stage_1" / "strategy")
-    except (StrategyError, FileNotFoundError, OSError) as e:
-        raise RunError(f"first_stage_from {source}: cannot read its stage-1 strategy ({e})") from None
-    for who, s in (("this run's", strategy), (f"the source's ({source_strategy.name})", source_strategy)):
-        if not s.first_stage_is_plain_bc():
-            raise RunError(f"first_stage_from: {who} strategy does not train plain BC in its first stage, "
-                           "so the first stage cannot be shared")
-    policy = load_policy(source / "stage_1" / "policy.pt", cfg.arch)
+    given stage-1 checkpoint once per seed.
+
+    `given_policy`: the run's loaded `first_stage_policy`. Then the source started from a checkpoint of the same
+    content (the identities match), no strategy trained either stage 1, and the source need only hold its
+    evaluation: a committed run folder (`scripts/commit_run.py`: config.json, results.json,
+    stage_1/evaluation.json, no policy or strategy) serves, so a later session does not evaluate the same
+    checkpoint on the same episodes again (~4 min of a `small` run)."""
+    check_first_stage_source(cfg, source, backbones_id)
+    if given_policy is not None:
+        policy = given_policy
+    else:
+        try:
+            source_strategy = load_strategy(source / "stage_1" / "strategy")
+        except (StrategyError, FileNotFoundError, OSError) as e:
+            raise RunError(f"first_stage_from {source}: cannot read its stage-1 strategy ({e})") from None
+        for who, s in (("this run's", strategy), (f"the source's ({source_strategy.name})", source_strategy)):
+            if not s.first_stage_is_plain_bc():
+                raise RunError(f"first_stage_from: {who} strategy does not train plain BC in its first stage, "
+                               "so the first stage cannot be shared")
+        policy = load_policy(source / "stage_1" / "policy.pt", cfg.arch)
     strategy.before_stage(0, policy, data)
     strategy.after_stage(0, policy, data)
-    result = json.loads((source / "stage_1" / "result.json").read_text())
+    result = _first_stage_result(source)
     evaluation = json.loads((source / "stage_1" / "evaluation.json").read_text())
     save_stage(stage_dir, policy, strategy, result, evaluation,
                {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)}, backbones_id)
     return policy, result
+
+
+def check_first_stage_source(cfg: RunConfig, source: Path, backbones_id: str | None) -> None:
+    """One line where `source` cannot give this run its stage 1: not a run folder with a finished, evaluated
+    stage 1, or one of another configuration (anything but method and ablations) or backbones. `run_stages`
+    calls it before any collection, so a wrong folder fails in seconds, not after an hour of demonstrations."""
+    config_path = source / "config.json"
+    if not all(p.exists() for p in (config_path, source / "stage_1" / "done.json",
+                                    source / "stage_1" / "evaluation.json")):
+        raise RunError(f"first_stage_from {source}: not a run folder with a finished stage 1 "
+                       f"(needs {config_path.name}, stage_1/done.json and stage_1/evaluation.json)")
+    mismatch = config_mismatch(json.loads(config_path.read_text()), cfg, backbones_id, ignore=FIRST_STAGE_FREE_FIELDS)
+    if mismatch:
+        raise RunError(f"first_stage_from {source} {mismatch}")
+
+
+def _first_stage_result(source: Path) -> dict:
+    """Stage 1's result record of the run folder `source`: its stage_1/result.json, or in a committed folder
+    (which keeps no per-stage result files) the first stage of its results.json."""
+    path = source / "stage_1" / "result.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    results = source / "results.json"
+    if not results.exists():
+        raise RunError(f"first_stage_from {source}: no stage_1/result.json nor results.json to take stage 1's "
+                       "result from")
+    return json.loads(results.read_text())["stages"][0]
 
 
 def _first_stage_provenance(run_dir: Path) -> dict:

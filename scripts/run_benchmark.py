@@ -50,6 +50,10 @@ class Grid:
     """a stage-1 checkpoint every run starts from instead of training stage 1 (run_stages.py's
     --first-stage-policy); {seed} and {arch} are filled in per run, e.g.
     benchmarks/stage1/<name>_s{seed}_eval/policy.pt; with --share-first-stage it is evaluated once per seed"""
+    first_stage_from: str | None = None
+    """a finished run folder every run adopts stage 1 from (run_stages.py's --first-stage-from); {seed} and
+    {arch} are filled in per run; with --first-stage-policy a committed run of another method serves, e.g.
+    benchmarks/hm3d-small/bev__replay__hm3d__small__{seed}__s1policy: the checkpoint is not evaluated again"""
     ray: bool = False
     """run the grid as Ray tasks on a local Ray started on this machine (needs pip install 'cnav-sapien[ray]')"""
     ray_address: str | None = None
@@ -78,7 +82,7 @@ def main(opts: Options) -> None:
                                 share_first_stage=opts.share_first_stage, ray=opts.ray,
                                 ray_address=opts.ray_address, ray_cpus=opts.ray_cpus,
                                 cpus_per_run=opts.cpus_per_run, max_minutes=None if opts.yes else opts.max_minutes,
-                                first_stage_policy=opts.first_stage_policy)
+                                first_stage_policy=opts.first_stage_policy, first_stage_from=opts.first_stage_from)
     except GridFailures as e:
         if e.out_dir is not None:
             print((e.out_dir / "benchmark.md").read_text())

@@ -209,6 +209,27 @@ def test_grid_fills_a_stage_1_checkpoint_per_seed_and_shares_its_evaluation(tmp_
                      first_stage_policy=str(tmp_path / "s{round}.pt"))
 
 
+def test_grid_fills_a_stage_1_source_folder_per_seed(tmp_path):
+    """`first_stage_from` of a grid is a template like `first_stage_policy` (e.g. the committed runs of another
+    method, one per seed); not together with share_first_stage, and an unknown placeholder is one line."""
+    from continual.benchmark import GridError, grid_configs, run_benchmark
+
+    for seed in (0, 1):
+        (tmp_path / f"s{seed}.pt").write_bytes(f"checkpoint of seed {seed}".encode())
+    base = _cfg(tmp_path)
+    committed = str(tmp_path / "benchmarks" / "bev__replay__hm3d__tiny__{seed}__s1policy")
+    configs = grid_configs(["bev"], ["cnav"], preset="tiny", seeds=[0, 1], out=base.out, base=base,
+                           first_stage_policy=str(tmp_path / "s{seed}.pt"), first_stage_from=committed)
+    assert [c.first_stage_from for c in configs] == [committed.format(seed=s) for s in (0, 1)]
+    with pytest.raises(GridError, match="first_stage_from .*only \\{arch\\} and \\{seed\\}"):
+        grid_configs(["bev"], ["cnav"], preset="tiny", seeds=[0], base=base, first_stage_from="runs/{stage}")
+    with pytest.raises(GridError, match="--share-first-stage or --first-stage-from, not both"):
+        run_benchmark(["bev"], ["cnav"], preset="tiny", out=base.out, base=base, share_first_stage=True,
+                      first_stage_from=committed)
+    with pytest.raises(RunError, match="not a run folder with a finished stage 1"):  # before any collection
+        run_stages(_cfg(tmp_path, method="cnav", first_stage_from=str(tmp_path / "missing")), progress=False)
+
+
 def test_benchmark_refuses_a_bad_entry_before_running(tmp_path):
     from continual.benchmark import run_benchmark
 
@@ -313,6 +334,26 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     _, adopted = adopt_first_stage(replay_cfg, run_dir, make_strategy("replay", arch=cfg.arch), data,
                                    tmp_path / "adopter", backbone_id(backbones))
     assert adopted == first
+    # a committed copy of the run (no policy, no strategy, no per-stage result) serves a run given the same
+    # checkpoint: its hooks run on the checkpoint, the evaluation is the source's; without the checkpoint a
+    # committed folder cannot serve (it holds no policy)
+    from agents.bc import load_policy as load
+    from continual.benchmark_commit import commit_run
+
+    committed = commit_run(run_dir, tmp_path / "benchmarks", command="run_stages.py ...")
+    assert not (committed / "stage_1" / "policy.pt").exists() and not (committed / "stage_1" / "result.json").exists()
+    cnav_cfg = validate(_cfg(tmp_path, method="cnav", first_stage_policy=str(moved), max_train_steps=1))
+    cnav = make_strategy("cnav", arch=cfg.arch)
+    given = load(moved)
+    policy, from_committed = adopt_first_stage(cnav_cfg, committed, cnav, data, tmp_path / "from_committed",
+                                               backbone_id(backbones), given_policy=given)
+    assert policy is given and len(cnav.buffer) > 0  # cnav's stage-1 hook filled its feature buffer
+    assert from_committed["sr"] == first["sr"] and from_committed["per_category"] == first["per_category"]
+    assert json.loads((tmp_path / "from_committed" / "evaluation.json").read_text()) == json.loads(
+        (run_dir / "stage_1" / "evaluation.json").read_text())
+    with pytest.raises(RunError, match="cannot read its stage-1 strategy"):
+        adopt_first_stage(replay_cfg, committed, make_strategy("replay", arch=cfg.arch), data,
+                          tmp_path / "no_policy", backbone_id(backbones))
     for other in (None, str(tmp_run_dir(cfg) / "stage_2" / "policy.pt")):
         other_cfg = validate(_cfg(tmp_path, method="replay", first_stage_policy=other, max_train_steps=1))
         with pytest.raises(RunError, match="another configuration .*first_stage_policy_sha256"):
