@@ -59,7 +59,7 @@ from .strategies import (
     parse_ablations,
     resolve_method,
 )
-from .timing import stage_timing
+from .timing import adopted_stage_timing, stage_timing
 
 
 class RunError(TrainingError):
@@ -250,7 +250,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
         if k == 0 and cfg.first_stage_from:
             policy, result = adopt_first_stage(cfg, Path(cfg.first_stage_from), strategy, data, stage_dir,
-                                               backbone_id(backbones), given_policy=first_policy)
+                                               backbone_id(backbones), given_policy=first_policy,
+                                               data_seconds=data_seconds)
             stage_results.append(result)
             print(f"stage 1 ({stage}: {', '.join(new)}) adopted from {cfg.first_stage_from}: SR {result['sr']:.1f}")
             continue
@@ -325,7 +326,7 @@ FIRST_STAGE_FREE_FIELDS = ("method", "ablations")
 
 
 def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: Path, backbones_id: str,
-                      given_policy=None):
+                      given_policy=None, data_seconds: float = 0.0):
     """Take the finished first stage of the run folder `source` instead of training it again.
 
     Why this is exact: at stage 0 every strategy whose `first_stage_is_plain_bc()` is true trains plain
@@ -359,7 +360,7 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
         policy = load_policy(source / "stage_1" / "policy.pt", cfg.arch)
     strategy.before_stage(0, policy, data)
     strategy.after_stage(0, policy, data)
-    result = _first_stage_result(source)
+    result = {**_first_stage_result(source), "timing_s": adopted_stage_timing(data_seconds)}
     evaluation = json.loads((source / "stage_1" / "evaluation.json").read_text())
     save_stage(stage_dir, policy, strategy, result, evaluation,
                {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)}, backbones_id)

@@ -35,6 +35,14 @@ def stage_timing(data_seconds: float, train_seconds: float, evaluation) -> dict[
             "eval_phases_s": dict(evaluation.timing_s)}
 
 
+def adopted_stage_timing(data_seconds: float) -> dict[str, Any]:
+    """`timing_s` of a stage taken from another run (`--first-stage-from`): what this run spent on it, its
+    demonstrations (loaded, or collected and encoded here) and no training or evaluation (the source's record
+    keeps those), so a run's breakdown adds up to its own wall time."""
+    return {"data_s": round(float(data_seconds), 2), "train_s": 0.0, "eval_s": 0.0, "eval_workers": 1,
+            "eval_phases_s": {}}
+
+
 def run_breakdown(stages: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
     """Wall seconds per phase over a run's stages (their `timing_s` records, e.g. `StageResult.extra`), or None
     when a stage has none (a run written before they were recorded)."""

@@ -271,8 +271,14 @@ def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
     data = stage_features(replay_cfg, 1, backbones)
     strategy = make_strategy("replay", arch=cfg.arch, per_category=2)
     stage_dir = tmp_path / "stage_1"
-    policy, result = adopt_first_stage(replay_cfg, source, strategy, data, stage_dir, backbone_id(backbones))
-    assert result == results["stages"][0]
+    policy, result = adopt_first_stage(replay_cfg, source, strategy, data, stage_dir, backbone_id(backbones),
+                                       data_seconds=12.5)
+    assert {k: v for k, v in result.items() if k != "timing_s"} == {
+        k: v for k, v in results["stages"][0].items() if k != "timing_s"}
+    # the time this run spent on the stage: its demonstrations, no training, no evaluation (the source's)
+    assert result["timing_s"] == {"data_s": 12.5, "train_s": 0.0, "eval_s": 0.0, "eval_workers": 1,
+                                  "eval_phases_s": {}}
+    assert results["stages"][0]["timing_s"]["eval_s"] > 0
     source_state = torch.load(source / "stage_1" / "policy.pt", weights_only=False)["state_dict"]
     assert all(torch.equal(v, policy.state_dict()[k]) for k, v in source_state.items())
     assert strategy.completed == [0] and strategy.memory_bytes() > 0  # replay's own memory was filled here
@@ -333,7 +339,7 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
     data = stage_features(replay_cfg, 1, backbones)
     _, adopted = adopt_first_stage(replay_cfg, run_dir, make_strategy("replay", arch=cfg.arch), data,
                                    tmp_path / "adopter", backbone_id(backbones))
-    assert adopted == first
+    assert adopted.pop("timing_s")["eval_s"] == 0.0 and adopted == {k: v for k, v in first.items() if k != "timing_s"}
     # a committed copy of the run (no policy, no strategy, no per-stage result) serves a run given the same
     # checkpoint: its hooks run on the checkpoint, the evaluation is the source's; without the checkpoint a
     # committed folder cannot serve (it holds no policy)
