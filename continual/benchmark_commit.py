@@ -134,7 +134,10 @@ def _episodes_per_category(run: RunResults) -> str:
 
 def index_markdown(table: str | Path, runs: Sequence[tuple[str, RunResults, str]] | None = None) -> str:
     """The README of a benchmark folder `<root>/<split>-<preset>`: what a committed run holds, how runs get
-    there, and one row per run (arch, method, seed, stages, eval episodes per category, its command)."""
+    there, one row per run (arch, method, seed, stages, eval episodes per category, its command), then where
+    each run's time went (`continual.benchmark_table.timing_row`)."""
+    from continual.benchmark_table import TIMING_HEADER, timing_row
+
     table = Path(table)
     runs = _committed(table) if runs is None else runs
     split, _, preset = table.name.partition("-")
@@ -159,6 +162,10 @@ def index_markdown(table: str | Path, runs: Sequence[tuple[str, RunResults, str]
             lines.append(f"| `{name}` | {run.arch} | {entry_name(run.method, run.ablations)} | {run.seed} | "
                          f"{'-'.join(str(k) for k in run.stage_order)} | {_episodes_per_category(run)} | "
                          f"`{shown}` |")
+        timed = [row for name, run, _ in runs if (row := timing_row(name, run)) is not None]
+        if timed:
+            lines += ["", "Where each run's time went (`continual.timing.run_breakdown` over its stages; README shows "
+                      "per method the run of median wall time):", "", *TIMING_HEADER, *timed]
     return "\n".join(lines) + "\n"
 
 

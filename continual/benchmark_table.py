@@ -308,32 +308,54 @@ def run_commands(root: str | Path) -> dict[str, str]:
     return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{COMMAND_FILE}"))}
 
 
-def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None = None) -> str:
-    """Where each run's time went (`continual.timing.run_breakdown` over its stages' `timing_s`): wall time, its
-    phases, the evaluation's steps and rate and its largest parts, one row per run that recorded them; then
-    each run's command. Empty when no run recorded its timing."""
+def timing_row(name: str, run: RunResults) -> str | None:
+    """One markdown row of where `run`'s time went (`continual.timing.run_breakdown` over its stages'
+    `timing_s`): wall time, its phases, the evaluation's steps and rate and its largest parts; None when the
+    run did not record its timing."""
     from continual.timing import run_breakdown
 
-    rows = []
-    for name, run in runs:
+    b = run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
+    if b is None:
+        return None
+    ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
+    parts = {"env steps": ev["env_step"], "encoder": ev["encode"], "policy": ev["policy"],
+             "resets": ev["reset"], "start-up and waiting": ev["startup_and_wait"]}
+    shares = ", ".join(f"{k} {100 * v / eval_wall:.0f} %" for k, v in parts.items()) if eval_wall > 0 else "-"
+    rate = "-" if b["eval_steps_per_s"] is None else f"{b['eval_steps_per_s']:.1f}"
+    return (f"| `{name}` | {b['wall_s'] / 60:.1f} min | {b['phases_s']['data'] / 60:.1f} min "
+            f"| {b['phases_s']['train'] / 60:.1f} min | {eval_wall / 60:.1f} min | {b['eval_steps']:,} "
+            f"({rate} steps/s) | {shares} |")
+
+
+TIMING_HEADER = ("| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) | evaluation by part |",
+                 "|---|---|---|---|---|---|---|")
+
+
+def median_timed_runs(runs: Sequence[NamedRun]) -> list[NamedRun]:
+    """Per (arch, method row) the timed run of median wall time (the lower one of an even count), in the
+    runs' order. Why one per method and not one per run: README shows what a run of each method costs; a row
+    per seed would grow README with every committed run (the folder's index, `benchmark_commit`, keeps all)."""
+    from continual.timing import run_breakdown
+
+    groups: dict[tuple, list[tuple[float, int]]] = {}
+    for i, (_, run) in enumerate(runs):
         b = run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
-        if b is None:
-            continue
-        ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
-        parts = {"env steps": ev["env_step"], "encoder": ev["encode"], "policy": ev["policy"],
-                 "resets": ev["reset"], "start-up and waiting": ev["startup_and_wait"]}
-        shares = ", ".join(f"{k} {100 * v / eval_wall:.0f} %" for k, v in parts.items()) if eval_wall > 0 else "-"
-        rate = "-" if b["eval_steps_per_s"] is None else f"{b['eval_steps_per_s']:.1f}"
-        rows.append(f"| `{name}` | {b['wall_s'] / 60:.1f} min | {b['phases_s']['data'] / 60:.1f} min "
-                    f"| {b['phases_s']['train'] / 60:.1f} min | {eval_wall / 60:.1f} min | {b['eval_steps']:,} "
-                    f"({rate} steps/s) | {shares} |")
+        if b is not None:
+            groups.setdefault((run.split, run.preset, run.arch, run_row(run)), []).append((b["wall_s"], i))
+    chosen = {sorted(timed)[(len(timed) - 1) // 2][1] for timed in groups.values()}
+    return [runs[i] for i in sorted(chosen)]
+
+
+def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None = None) -> str:
+    """Where each run's time went (`timing_row`), one row per run that recorded it, then each shown run's
+    command. Empty when no run recorded its timing."""
+    rows = [(name, row) for name, run in runs if (row := timing_row(name, run)) is not None]
     if not rows:
         return ""
-    lines = ["| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) | evaluation by part |",
-             "|---|---|---|---|---|---|---|", *rows]
-    commands = {name: commands[name] for name, _ in runs if commands and name in commands}
-    if commands:
-        lines += ["", *[f"- `{name}`: `{command}`" for name, command in commands.items()]]
+    lines = [*TIMING_HEADER, *(row for _, row in rows)]
+    shown = {name: commands[name] for name, _ in rows if commands and name in commands}
+    if shown:
+        lines += ["", *[f"- `{name}`: `{command}`" for name, command in shown.items()]]
     return "\n".join(lines)
 
 
@@ -357,11 +379,12 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
     else:
         lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
                   "is every claim below.**", ""]
-    timing = timing_markdown(runs, commands)
+    timing = timing_markdown(median_timed_runs(runs), commands)
     if timing:
-        lines += ["Where each run's time went (printed by `run_stages.py` at its end and in its `report.md`; "
-                  "issue 21's target: 45 min for a run with 25 evaluation episodes per category), on this "
-                  "2-core machine:", "", timing, ""]
+        lines += ["Where a run's time goes, per method its run of median wall time (printed by `run_stages.py` "
+                  "at its end and in its `report.md`; every run's in "
+                  f"[the folder's index]({source}/README.md); issue 21's target: 45 min for a run with 25 "
+                  "evaluation episodes per category), on this 2-core machine:", "", timing, ""]
     zero_shot = zero_shot_markdown(baselines, split=split, preset=preset)
     if zero_shot:
         lines += ["The agents that learn nothing per stage, on the same episodes (`benchmarks/baselines/`, "

@@ -245,3 +245,30 @@ def test_timing_rows_come_from_the_stages_timing_and_the_committed_command(tmp_p
     untimed = [(name, make_run("finetune", 0.0)) for name, _ in named]
     assert timing_markdown(untimed) == "" and "Where each run's time went" not in readme_benchmark_block(
         untimed, "benchmarks/hm3d-small")
+
+
+def _timed(method: str, seed: int, train_s: float) -> RunResults:
+    run = make_run(method, 0.0, seed=seed)
+    for stage in run.stages:
+        stage.extra["timing_s"] = {"data_s": 0.0, "train_s": train_s, "eval_s": 60.0, "eval_workers": 1,
+                                   "eval_phases_s": {"env_step": 30.0, "total": 60.0, "steps": 600.0}}
+    return run
+
+
+def test_readme_times_one_run_per_method_the_median_and_the_index_every_run(tmp_path):
+    """README's timing shows per method the run of median wall time (its rows do not grow with the seeds);
+    the benchmark folder's index keeps every run's row."""
+    named = [("ft0", _timed("finetune", 0, 300.0)), ("ft1", _timed("finetune", 1, 100.0)),
+             ("ft2", _timed("finetune", 2, 200.0)), ("rp0", _timed("replay", 0, 50.0)),
+             ("rp1", _timed("replay", 1, 70.0)), ("old", make_run("cnav", 0.0))]  # "old": no timing recorded
+    from continual.benchmark_table import median_timed_runs
+
+    assert [name for name, _ in median_timed_runs(named)] == ["ft2", "rp0"]  # 200 of 100/200/300; lower of two
+    block = readme_benchmark_block(named, "benchmarks/hm3d-small", commands={"ft2": "cmd-ft2", "ft0": "cmd-ft0"})
+    assert "| `ft2` | 17.3 min |" in block and "`ft0`" not in block and "`ft1`" not in block
+    assert "- `ft2`: `cmd-ft2`" in block and "cmd-ft0" not in block
+    for name, run in named:
+        save_results(tmp_path / "hm3d-small" / name / "results.json", run)
+    index = index_markdown(tmp_path / "hm3d-small")
+    assert all(f"| `{n}` | " in index.split("Where each run's time went")[1] for n in ("ft0", "ft1", "ft2", "rp0", "rp1"))
+    assert "| `old` | " not in index.split("Where each run's time went")[1]
