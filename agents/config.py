@@ -134,13 +134,19 @@ class PolicyOptions:
     goal_cues: bool = False
     """add the frozen goal detector's answer for the goal (visible? how far? which side?) to the encoder
     (needs scripts/fit_goal_detector.py's output beside the backbones; off: the paper's encoder)"""
+    attention_dropout: float | None = None
+    """dropout on the attention probabilities of a new transformer / bev policy (None: the decoder's dropout,
+    0.1; 0: torch's fused attention, ~1.3x faster bev training on a CPU); a loaded checkpoint keeps its own"""
 
     def policy_overrides(self) -> dict:
         """The `PolicyConfig` fields these options change, only where they differ from the defaults (so a run
         without them keeps the identity of run folders written before the options existed)."""
         given = {"feature_dropout": self.feature_dropout, "progress_loss": self.progress_loss,
                  "goal_cues": self.goal_cues}
-        return {k: v for k, v in given.items() if v}
+        overrides = {k: v for k, v in given.items() if v}
+        if self.attention_dropout is not None:  # 0.0 is a choice here, not the default
+            overrides["attention_dropout"] = self.attention_dropout
+        return overrides
 
 
 def cli_config(config_type: type, *extras: type, args: list[str] | None = None, description: str | None = None):

@@ -51,6 +51,10 @@ class PolicyConfig:
     num_heads: int = 8
     ff_dim: int = 1024
     dropout: float = PAPER.transformer_dropout
+    attention_dropout: float | None = None
+    """dropout on the attention probabilities of the transformer / bev decoders while training (None: `dropout`,
+    as torch's own transformer layers do; 0: torch's fused attention kernel, which takes no dropout: on this CPU
+    ~4.5x faster attention and a ~1.3x faster bev epoch, docs/agents.md)"""
     feature_dropout: float = 0.0
     """dropout on the cached rgb / depth features inside the encoder (training only; 0: the paper's encoder)"""
     positions: str = "learned"
@@ -85,6 +89,8 @@ class PolicyConfig:
     """steps over which the proximity target exp(-steps_to_stop / horizon) decays"""
 
     def __post_init__(self) -> None:
+        if self.attention_dropout is not None and not 0.0 <= self.attention_dropout < 1.0:
+            raise PolicyError(f"attention_dropout must be in [0, 1) or None (got {self.attention_dropout})")
         if self.progress_loss < 0 or self.progress_horizon <= 0:
             raise PolicyError(f"progress_loss must be >= 0 and progress_horizon > 0 (got {self.progress_loss}, "
                               f"{self.progress_horizon})")

@@ -71,8 +71,8 @@ def make_policy(arch: str, config: PolicyConfig | None = None) -> NavPolicy:
             decoder = RNNDecoder(d, hidden=config.rnn_hidden, layers=config.rnn_layers)
         elif arch in ("transformer", "bev"):
             kwargs = dict(d_model=config.d_model, layers=config.transformer_layers, num_heads=config.num_heads,
-                          ff_dim=config.ff_dim, dropout=config.dropout, positions=config.positions,
-                          max_len=config.max_len)
+                          ff_dim=config.ff_dim, dropout=config.dropout, attention_dropout=config.attention_dropout,
+                          positions=config.positions, max_len=config.max_len)
             decoder = (BevDecoder(d, map_dim=config.bev_dim, **kwargs) if arch == "bev"
                        else TransformerDecoder(d, **kwargs))
         else:

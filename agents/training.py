@@ -61,11 +61,12 @@ def stage_data_config(cfg, arch: str | None = None) -> StageDataConfig:
                            lr=cfg.lr)
 
 
-def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False) -> dict:
+def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False,
+                     attention_dropout: float | None = None) -> dict:
     """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults
     (`agents.config.PolicyOptions`)."""
-    return PolicyOptions(feature_dropout=feature_dropout, progress_loss=progress_loss,
-                         goal_cues=goal_cues).policy_overrides()
+    return PolicyOptions(feature_dropout=feature_dropout, progress_loss=progress_loss, goal_cues=goal_cues,
+                         attention_dropout=attention_dropout).policy_overrides()
 
 
 def resolve_demo_noise(noise: float | None, preset) -> float:

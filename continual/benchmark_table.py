@@ -327,8 +327,8 @@ def timing_row(name: str, run: RunResults) -> str | None:
             f"({rate} steps/s) | {shares} |")
 
 
-TIMING_HEADER = ("| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) | evaluation by part |",
-                 "|---|---|---|---|---|---|---|")
+TIMING_HEADER = ("| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) "
+                 "| evaluation by part |", "|---|---|---|---|---|---|---|")
 
 
 def median_timed_runs(runs: Sequence[NamedRun]) -> list[NamedRun]:

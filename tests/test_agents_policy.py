@@ -155,3 +155,28 @@ def test_bev_map_encoder_in_channels_last_equals_the_plain_layout():
     assert torch.allclose(fast, plain, atol=1e-5)
     for got, want in zip(fast_grads, (p.grad for p in enc.parameters()), strict=True):
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_attention_dropout_apart_from_the_residual_dropout():
+    """`attention_dropout` sets the attention probabilities' dropout alone (None: the decoder's `dropout`, as the
+    checkpoints written before it); 0 leaves the residual dropout on, and a config without the key loads."""
+    from agents.decoders.transformer import Block, CausalSelfAttention
+
+    def rates(policy):
+        return ({m.dropout for m in policy.modules() if isinstance(m, CausalSelfAttention)},
+                {m.drop.p for m in policy.modules() if isinstance(m, Block)})
+
+    small = dict(rgb_dim=8, depth_dim=4, d_model=16, num_heads=2, ff_dim=32)
+    default = PAPER.transformer_dropout
+    assert rates(make_policy("bev", PolicyConfig(**small))) == ({default}, {default})
+    fused = make_policy("transformer", PolicyConfig(**small, attention_dropout=0.0))
+    assert rates(fused) == ({0.0}, {default})
+    assert PolicyConfig.from_dict({k: v for k, v in PolicyConfig().to_dict().items()
+                                   if k != "attention_dropout"}).attention_dropout is None
+    with pytest.raises(PolicyError, match="attention_dropout must be in"):
+        PolicyConfig(attention_dropout=1.0)
+    # with no dropout at all the training forward is deterministic and equals the eval forward
+    plain = make_policy("transformer", PolicyConfig(**small, dropout=0.0, attention_dropout=0.0))
+    batch = random_batch("transformer", plain.config, batch_size=2, steps=6, seed=0)
+    train_logits = plain.train()(batch)["logits"]
+    assert torch.allclose(train_logits, plain.eval()(batch)["logits"], atol=1e-6)

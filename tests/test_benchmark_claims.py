@@ -269,6 +269,6 @@ def test_readme_times_one_run_per_method_the_median_and_the_index_every_run(tmp_
     assert "- `ft2`: `cmd-ft2`" in block and "cmd-ft0" not in block
     for name, run in named:
         save_results(tmp_path / "hm3d-small" / name / "results.json", run)
-    index = index_markdown(tmp_path / "hm3d-small")
-    assert all(f"| `{n}` | " in index.split("Where each run's time went")[1] for n in ("ft0", "ft1", "ft2", "rp0", "rp1"))
-    assert "| `old` | " not in index.split("Where each run's time went")[1]
+    timing = index_markdown(tmp_path / "hm3d-small").split("Where each run's time went")[1]
+    assert all(f"| `{n}` | " in timing for n in ("ft0", "ft1", "ft2", "rp0", "rp1"))
+    assert "| `old` | " not in timing

@@ -99,6 +99,8 @@ def test_policy_options_fill_the_overrides_and_defaults_leave_the_paper_policy()
     assert cfg.policy_overrides == {"goal_cues": True, "progress_loss": 0.5} and cfg.decoding == "sample"
     assert cli_config(SingleStageConfig, args=[]).policy_overrides == {}
     assert PolicyOptions().policy_overrides() == {}
+    assert cli_config(SingleStageConfig, args=["--attention-dropout", "0"]).policy_overrides == {
+        "attention_dropout": 0.0}  # 0 is a choice, not the default (None)
     assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0,
                                                    "stop_gate": 0.0, "stop_distance": 0.0,
                                                    "stop_approach": 0.0}

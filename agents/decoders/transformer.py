@@ -57,10 +57,10 @@ class CausalSelfAttention(nn.Module):
 
 
 class Block(nn.Module):
-    def __init__(self, dim: int, heads: int, ff_dim: int, dropout: float):
+    def __init__(self, dim: int, heads: int, ff_dim: int, dropout: float, attention_dropout: float | None = None):
         super().__init__()
         self.ln1 = nn.LayerNorm(dim)
-        self.attn = CausalSelfAttention(dim, heads, dropout)
+        self.attn = CausalSelfAttention(dim, heads, dropout if attention_dropout is None else attention_dropout)
         self.ln2 = nn.LayerNorm(dim)
         self.fc1 = nn.Linear(dim, ff_dim)
         self.fc2 = nn.Linear(ff_dim, dim)
@@ -94,7 +94,10 @@ class TransformerDecoder(ActionDecoder):
 
     def __init__(self, feature_dim: int, *, d_model: int = 256, layers: int = PAPER.transformer_layers,
                  num_heads: int = 8, ff_dim: int = 1024, dropout: float = PAPER.transformer_dropout,
-                 positions: str = "learned", max_len: int = 512):
+                 attention_dropout: float | None = None, positions: str = "learned", max_len: int = 512):
+        """`dropout` on the inputs and the residual branches; `attention_dropout` on the attention probabilities
+        (None: `dropout`). Why apart: attention dropout keeps `scaled_dot_product_attention` off its fused
+        kernel, which materialises [B, heads, T, T] and made attention ~4.5x slower on a 2-core CPU at T ~ 330."""
         super().__init__()
         if positions not in POSITION_KINDS:
             raise ValueError(f"unknown positions {positions!r} (expected one of: {', '.join(POSITION_KINDS)})")
@@ -106,7 +109,8 @@ class TransformerDecoder(ActionDecoder):
         else:
             self.register_buffer("pos", sinusoidal_positions(max_len, d_model), persistent=False)
         self.drop = nn.Dropout(dropout)
-        self.blocks = nn.ModuleList(Block(d_model, num_heads, ff_dim, dropout) for _ in range(layers))
+        self.blocks = nn.ModuleList(Block(d_model, num_heads, ff_dim, dropout, attention_dropout)
+                                    for _ in range(layers))
         self.ln_f = nn.LayerNorm(d_model)
         self.head = nn.Linear(d_model, NUM_ACTIONS)
 
