@@ -308,13 +308,17 @@ def run_commands(root: str | Path) -> dict[str, str]:
     return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{COMMAND_FILE}"))}
 
 
-def timing_row(name: str, run: RunResults) -> str | None:
-    """One markdown row of where `run`'s time went (`continual.timing.run_breakdown` over its stages'
-    `timing_s`): wall time, its phases, the evaluation's steps and rate and its largest parts; None when the
-    run did not record its timing."""
+def _breakdown(run: RunResults) -> dict | None:
+    """`continual.timing.run_breakdown` over the run's stages' `timing_s` (None: the run did not record it)."""
     from continual.timing import run_breakdown
 
-    b = run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
+    return run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
+
+
+def timing_row(name: str, run: RunResults) -> str | None:
+    """One markdown row of where `run`'s time went (`_breakdown`): wall time, its phases, the evaluation's steps
+    and rate and its largest parts; None when the run did not record its timing."""
+    b = _breakdown(run)
     if b is None:
         return None
     ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
@@ -335,12 +339,9 @@ def median_timed_runs(runs: Sequence[NamedRun]) -> list[NamedRun]:
     """Per (arch, method row) the timed run of median wall time (the lower one of an even count), in the
     runs' order. Why one per method and not one per run: README shows what a run of each method costs; a row
     per seed would grow README with every committed run (the folder's index, `benchmark_commit`, keeps all)."""
-    from continual.timing import run_breakdown
-
     groups: dict[tuple, list[tuple[float, int]]] = {}
     for i, (_, run) in enumerate(runs):
-        b = run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
-        if b is not None:
+        if (b := _breakdown(run)) is not None:
             groups.setdefault((run.split, run.preset, run.arch, run_row(run)), []).append((b["wall_s"], i))
     chosen = {sorted(timed)[(len(timed) - 1) // 2][1] for timed in groups.values()}
     return [runs[i] for i in sorted(chosen)]
