@@ -144,9 +144,13 @@ def stage_features(cfg, stage: int, backbones) -> FeatureStageData:
     except FileNotFoundError:
         try:
             collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
-        except DemoError:  # a run of another seed collected the stage while this one waited for the folder's
-            pass  # lock: use its demonstrations, as a run started after it does (load_stage checks them)
-        demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
+        except DemoError as error:  # a run of another seed may have collected the stage while this one waited
+            try:  # for the folder's lock: use its demonstrations, as a run started after it does
+                demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
+            except FileNotFoundError:  # not that: the collection's own error (e.g. no disk room for the merge)
+                raise error from None
+        else:
+            demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
     cache_dir = feature_cache_dir(cfg, stage, backbone_id(backbones))
     source = {"demos": demos.manifest_digest()} if hasattr(demos, "manifest_digest") else {}
     # one encoder per backbone folder at a time: a second run (another method on the same stage) waits, then

@@ -423,3 +423,28 @@ def test_script_prints_one_error_line_and_exits_2(data_root, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0], err
     assert not (data_root / "script").exists()
+
+
+def test_a_disk_without_room_for_the_merge_is_one_line_and_keeps_the_chunks(reference, data_root, monkeypatch):
+    """Merging the chunks into buffer/ writes a second copy: with too little free space the stage is refused
+    before the copy (no SIGBUS of a memory-mapped write), its chunks stay committed, and the next call (with
+    room) merges them without collecting again."""
+    from collections import namedtuple
+
+    from cnav_sapien.demos import store
+
+    _, stages = reference
+    root, stage = data_root / "full_disk", STAGES[0]
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(store.shutil, "disk_usage", lambda path: usage(10**12, 10**12, 0))
+    with pytest.raises(DemoError, match=r"needs .* GiB free on its disk, 0\.0 GiB are; .*chunks are kept"):
+        collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    chunks = store.stage_dir("hm3d", "tiny", stage, root) / "chunks"
+    assert store.chunks_bytes(chunks) > 0
+    with pytest.raises(DemoNotFoundError):
+        load_stage("hm3d", "tiny", stage, root)
+    monkeypatch.undo()
+    again = collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    assert again.get("collection", {}).get("trajectories", 0) == 0  # merged what was there, collected nothing
+    assert_same(load_stage("hm3d", "tiny", stage, root).data, stages[stage].data)
+    assert not chunks.exists()

@@ -8,6 +8,7 @@ that succeeds at least as often; a broken encoder, loss or rollout fails this.
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import pytest
 
@@ -48,3 +49,47 @@ def test_holdout_houses_pick_the_weights_by_held_out_loss(tmp_path):
     bad = SingleStageConfig(arch="rnn", preset="tiny", out=str(tmp_path), holdout_houses=3, baselines=False)
     with pytest.raises(TrainingError, match="holdout_houses must be between 1 and 2"):
         train_single_stage(bad, progress=False)
+
+
+def test_stage_features_surfaces_the_collections_own_error_and_keeps_the_seed_race(monkeypatch):
+    """A collection error reaches the user as it is (e.g. no disk room for the merge), not as a later
+    "incomplete"; but where another run collected the stage meanwhile (its seed refused), its demos are used."""
+    import agents.feature_cache as feature_cache
+    import cnav_sapien.demos as demos_module
+    from agents.training import stage_features
+    from cnav_sapien.demos import DemoError, DemoNotFoundError
+
+    class Reached(Exception):
+        pass
+
+    def reached(backbones):  # the first step after the demonstrations are in hand
+        raise Reached
+
+    cfg = SimpleNamespace(demo_noise=0.0, demo_expert="shortest", split="hm3d", preset="tiny", collect_workers=1,
+                          seed=1)
+    collected: list[int] = []
+
+    def collect(*args, **kwargs):
+        collected.append(1)
+        raise DemoError("merging needs 9.9 GiB free on its disk, 0.0 GiB are")
+
+    def never_loads(*args, **kwargs):
+        raise DemoNotFoundError("incomplete")
+
+    monkeypatch.setattr(demos_module, "collect_stage", collect)
+    monkeypatch.setattr(demos_module, "load_stage", never_loads)
+    monkeypatch.setattr(feature_cache, "backbone_id", reached)
+    with pytest.raises(DemoError, match="GiB free on its disk"):
+        stage_features(cfg, 1, backbones=None)
+    loads = iter([DemoNotFoundError("missing"), object()])  # object(): another run's demonstrations
+
+    def loads_after_the_race(*args, **kwargs):
+        item = next(loads)
+        if isinstance(item, Exception):
+            raise item
+        return item
+
+    monkeypatch.setattr(demos_module, "load_stage", loads_after_the_race)
+    with pytest.raises(Reached):  # past the collection's error, on to the features of the loaded demos
+        stage_features(cfg, 1, backbones=None)
+    assert len(collected) == 2

@@ -167,6 +167,24 @@ def trajectory_bounds(traj_id: torch.Tensor) -> list[tuple[int, int]]:
     return list(zip([0, *stops[:-1]], stops, strict=True))
 
 
+def chunks_bytes(chunks: Path) -> int:
+    """Bytes of the memory-mapped storage files under `chunks` (what a merge copies into `buffer/`)."""
+    return sum(p.stat().st_size for p in chunks.rglob("*.memmap")) if chunks.is_dir() else 0
+
+
+FREE_SPACE_MARGIN = 1.02  # the merged buffer drops the chunks' `index` key; 2 % over their bytes leaves slack
+
+
+def check_free_space(directory: Path, needed: int) -> None:
+    """DemoError (one line, nothing removed) when the disk of `directory` has less than `needed` bytes x
+    FREE_SPACE_MARGIN free."""
+    free = shutil.disk_usage(directory).free
+    if free < needed * FREE_SPACE_MARGIN:
+        raise DemoError(f"merging {directory}'s chunks needs {needed * FREE_SPACE_MARGIN / 2**30:.1f} GiB free on its "
+                        f"disk, {free / 2**30:.1f} GiB are; free some and collect again (the collected chunks are "
+                        "kept and only merged)")
+
+
 class StageStore:
     """Writes one stage: buffers whole trajectories, commits them in chunks, merges them into `buffer/`."""
 
@@ -244,7 +262,12 @@ class StageStore:
         return True
 
     def finalize(self) -> None:
-        """Merge the chunks into `buffer/` (trajectories sorted by episode, `traj_id` 0..N-1), mark complete."""
+        """Merge the chunks into `buffer/` (trajectories sorted by episode, `traj_id` 0..N-1), mark complete.
+
+        The merge writes a second copy of the chunks before it removes them, so it first checks that the disk
+        has room for it: a full disk made the memory-mapped writes die of SIGBUS after an hour of collection
+        (`small_x3`: 31 GB of chunks). Refused, the chunks stay committed and the next call merges them."""
+        check_free_space(self.directory, chunks_bytes(self.directory / "chunks"))
         pieces = []
         for chunk in self.manifest["chunks"]:
             data = _open_buffer(self.directory / "chunks" / chunk["name"], chunk["frames"]).storage[:chunk["frames"]]
