@@ -34,6 +34,7 @@ from pathlib import Path
 from cnav_sapien.fileio import atomic_write_text
 from continual.claims import entry_name
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
+from continual.timing import TIMING_HEADER, timing_row
 
 CONFIG_FILE = "config.json"
 COMMAND_FILE = "command.txt"
@@ -135,9 +136,7 @@ def _episodes_per_category(run: RunResults) -> str:
 def index_markdown(table: str | Path, runs: Sequence[tuple[str, RunResults, str]] | None = None) -> str:
     """The README of a benchmark folder `<root>/<split>-<preset>`: what a committed run holds, how runs get
     there, one row per run (arch, method, seed, stages, eval episodes per category, its command), then where
-    each run's time went (`continual.benchmark_table.timing_row`)."""
-    from continual.benchmark_table import TIMING_HEADER, timing_row
-
+    each run's time went (`continual.timing.timing_row`)."""
     table = Path(table)
     runs = _committed(table) if runs is None else runs
     split, _, preset = table.name.partition("-")

@@ -32,6 +32,7 @@ from continual.claims import Claim, entry_name, evaluate_claims
 from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic, stage_statistic
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
 from continual.strategies import ABLATIONS, METHODS
+from continual.timing import TIMING_HEADER, breakdown_of, timing_row
 
 METHOD_LABELS: dict[str, str] = {"finetune": "Finetuning", "lora": "LoRA", "lwf": "LwF", "merge": "Merge",
                                  "replay": "DP", "cnav": "C-Nav", "joint": "Joint"}
@@ -308,40 +309,13 @@ def run_commands(root: str | Path) -> dict[str, str]:
     return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{COMMAND_FILE}"))}
 
 
-def _breakdown(run: RunResults) -> dict | None:
-    """`continual.timing.run_breakdown` over the run's stages' `timing_s` (None: the run did not record it)."""
-    from continual.timing import run_breakdown
-
-    return run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
-
-
-def timing_row(name: str, run: RunResults) -> str | None:
-    """One markdown row of where `run`'s time went (`_breakdown`): wall time, its phases, the evaluation's steps
-    and rate and its largest parts; None when the run did not record its timing."""
-    b = _breakdown(run)
-    if b is None:
-        return None
-    ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
-    parts = {"env steps": ev["env_step"], "encoder": ev["encode"], "policy": ev["policy"],
-             "resets": ev["reset"], "start-up and waiting": ev["startup_and_wait"]}
-    shares = ", ".join(f"{k} {100 * v / eval_wall:.0f} %" for k, v in parts.items()) if eval_wall > 0 else "-"
-    rate = "-" if b["eval_steps_per_s"] is None else f"{b['eval_steps_per_s']:.1f}"
-    return (f"| `{name}` | {b['wall_s'] / 60:.1f} min | {b['phases_s']['data'] / 60:.1f} min "
-            f"| {b['phases_s']['train'] / 60:.1f} min | {eval_wall / 60:.1f} min | {b['eval_steps']:,} "
-            f"({rate} steps/s) | {shares} |")
-
-
-TIMING_HEADER = ("| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) "
-                 "| evaluation by part |", "|---|---|---|---|---|---|---|")
-
-
 def median_timed_runs(runs: Sequence[NamedRun]) -> list[NamedRun]:
     """Per (arch, method row) the timed run of median wall time (the lower one of an even count), in the
     runs' order. Why one per method and not one per run: README shows what a run of each method costs; a row
     per seed would grow README with every committed run (the folder's index, `benchmark_commit`, keeps all)."""
     groups: dict[tuple, list[tuple[float, int]]] = {}
     for i, (_, run) in enumerate(runs):
-        if (b := _breakdown(run)) is not None:
+        if (b := breakdown_of(run)) is not None:
             groups.setdefault((run.split, run.preset, run.arch, run_row(run)), []).append((b["wall_s"], i))
     chosen = {sorted(timed)[(len(timed) - 1) // 2][1] for timed in groups.values()}
     return [runs[i] for i in sorted(chosen)]

@@ -86,3 +86,29 @@ def format_breakdown(breakdown: Mapping[str, Any]) -> list[str]:
               "divided by the workers):", "", "| part | time | share |", "|---|---|---|",
               *[row(parts[p], breakdown["eval_s"][p], eval_wall) for p in parts]]
     return lines
+
+
+def breakdown_of(run) -> dict[str, Any] | None:
+    """`run_breakdown` over a `continual.results.RunResults`' stages' `timing_s` (None: not recorded)."""
+    return run_breakdown([stage.extra.get("timing_s") for stage in run.stages])
+
+
+def timing_row(name: str, run) -> str | None:
+    """One markdown row (`TIMING_HEADER`) of where a `RunResults`' time went (`breakdown_of`): wall time, its
+    phases, the evaluation's steps and rate and its largest parts; None when the run did not record it. README's
+    block (`continual.benchmark_table`) and the benchmark folder's index (`continual.benchmark_commit`) show it."""
+    b = breakdown_of(run)
+    if b is None:
+        return None
+    ev, eval_wall = b["eval_s"], b["phases_s"]["eval"]
+    parts = {"env steps": ev["env_step"], "encoder": ev["encode"], "policy": ev["policy"],
+             "resets": ev["reset"], "start-up and waiting": ev["startup_and_wait"]}
+    shares = ", ".join(f"{k} {100 * v / eval_wall:.0f} %" for k, v in parts.items()) if eval_wall > 0 else "-"
+    rate = "-" if b["eval_steps_per_s"] is None else f"{b['eval_steps_per_s']:.1f}"
+    return (f"| `{name}` | {b['wall_s'] / 60:.1f} min | {b['phases_s']['data'] / 60:.1f} min "
+            f"| {b['phases_s']['train'] / 60:.1f} min | {eval_wall / 60:.1f} min | {b['eval_steps']:,} "
+            f"({rate} steps/s) | {shares} |")
+
+
+TIMING_HEADER = ("| run | wall time | demonstrations | training | evaluation | eval steps (steps/s) "
+                 "| evaluation by part |", "|---|---|---|---|---|---|---|")
