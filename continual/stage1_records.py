@@ -14,6 +14,7 @@ category (the benchmark's design) that equals the pooled success rate, whose Wil
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,10 @@ from continual.tables import generated_block, replace_generated_block
 EPISODE_KEYS = ("episode_id", "category", "house_seed", "success", "spl", "soft_spl", "steps", "distance_to_goal",
                 "called_stop", "stop_prob", "goal_visible", "goal_distance")
 REQUIRED = ("arch", "setting", "seed", "split", "preset", "house_range", "episodes", "sr", "spl", "sr_ci95")
+MAX_CHECKPOINT_BYTES = 20_000_000
+"""a record carries its policy checkpoint only under this size (the repository stays cloneable; issue 20 asks
+for the best stage-1 checkpoint "when it is under 20 MB")"""
+CHECKPOINT_NAME = "policy.pt"
 
 
 def outcomes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
@@ -118,12 +123,28 @@ def read_records(root: str | Path) -> list[dict[str, Any]]:
 
 
 def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluation: Mapping[str, Any],
-                        command: str) -> Path:
-    """Write the record (`write_record`) of a stage-1 summary that has every REQUIRED key."""
+                        command: str, checkpoint: str | Path | None = None) -> Path:
+    """Write the record (`write_record`) of a stage-1 summary that has every REQUIRED key, with a copy of its
+    policy `checkpoint` as `policy.pt` when given.
+
+    Why the copy: `runs/` vanishes with the machine, and a checkpoint that is not committed the moment it is
+    evaluated cannot be evaluated again, continued (DAgger) or used as a benchmark's stage 1. Every check runs
+    before anything is written, so bad input leaves no half record."""
     missing = [k for k in REQUIRED if k not in summary]
     if missing:
         raise ValueError(f"stage-1 summary lacks {', '.join(missing)}")
-    return write_record(out_dir, summary, evaluation, command)
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise ValueError(f"checkpoint {path} is not a file")
+        size = path.stat().st_size
+        if size >= MAX_CHECKPOINT_BYTES:
+            raise ValueError(f"checkpoint {path} has {size:,} bytes; a record carries one under "
+                             f"{MAX_CHECKPOINT_BYTES:,} (leave --checkpoint out)")
+    out = write_record(out_dir, summary, evaluation, command)
+    if checkpoint is not None:
+        shutil.copyfile(checkpoint, out / CHECKPOINT_NAME)
+    return out
 
 
 def read_stage1_records(root: str | Path) -> list[dict[str, Any]]:

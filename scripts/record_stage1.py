@@ -4,10 +4,11 @@
     python scripts/record_stage1.py --evaluation runs/x/eval.json --train-summary runs/x/summary.json \
         --arch bev --setting "efficientnet, search demos, goal cues" --seed 0 --house-range eval \
         --command "python scripts/train_policy.py ... && python scripts/evaluate_policy.py ..." \
-        --out benchmarks/stage1/bev_effnet_cues_s0_eval
+        --out benchmarks/stage1/bev_effnet_cues_s0_eval --checkpoint runs/x/policy.pt
 
 Writes summary.json (arch, setting, seed, split, preset, house_range, episodes, sr, spl, sr_ci95, outcomes,
-final BC loss, ...), episodes.json and command.txt; prints the summary.
+final BC loss, ...), episodes.json and command.txt, and with --checkpoint a copy of the policy as policy.pt
+(under 20 MB; commit it: runs/ does not outlive the machine); prints the summary.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ class Args:
     """training facts (train steps, seconds, final BC loss): train_policy.py's summary.json, a DAgger round's
     result.json or a committed record's summary.json (re-evaluating its checkpoint; None: those in
     --evaluation, if any)"""
+    checkpoint: Path | None = None
+    """the evaluated policy checkpoint, copied into the record as policy.pt (refused at 20 MB or more; None:
+    the record holds no checkpoint)"""
 
 
 def main(args: Args) -> None:
@@ -51,7 +55,7 @@ def main(args: Args) -> None:
     evaluation, train = evaluation_and_training(json.loads(args.evaluation.read_text()), given_train)
     summary = stage1_summary(evaluation, arch=args.arch, setting=args.setting, seed=args.seed,
                              house_range=args.house_range, train=train)
-    write_stage1_record(args.out, summary, evaluation, args.command)
+    write_stage1_record(args.out, summary, evaluation, args.command, checkpoint=args.checkpoint)
     print(json.dumps(summary, indent=1))
 
 

@@ -71,6 +71,23 @@ def test_outcomes_and_summary_and_files(tmp_path):
         write_stage1_record(tmp_path / "r2", {k: 0 for k in REQUIRED if k != "sr_ci95"}, ev, "x")
 
 
+def test_a_record_carries_its_checkpoint_and_refuses_a_large_or_missing_one(tmp_path, monkeypatch):
+    import continual.stage1_records as records
+
+    ev = _evaluation()
+    summary = stage1_summary(ev, arch="bev", setting="test", seed=0, house_range="eval")
+    ckpt = tmp_path / "policy_in_runs.pt"
+    ckpt.write_bytes(b"\x01" * 100)
+    out = write_stage1_record(tmp_path / "with_ckpt", summary, ev, "python x.py", checkpoint=ckpt)
+    assert (out / "policy.pt").read_bytes() == ckpt.read_bytes()
+    with pytest.raises(ValueError, match="is not a file"):
+        write_stage1_record(tmp_path / "missing", summary, ev, "x", checkpoint=tmp_path / "nope.pt")
+    monkeypatch.setattr(records, "MAX_CHECKPOINT_BYTES", 100)
+    with pytest.raises(ValueError, match="has 100 bytes"):
+        write_stage1_record(tmp_path / "large", summary, ev, "x", checkpoint=ckpt)
+    assert not (tmp_path / "missing").exists() and not (tmp_path / "large").exists()  # nothing half written
+
+
 def test_the_evaluation_and_training_of_each_kind_of_file():
     ev = _evaluation()
     train = {"train_steps": 40, "train_final": {"bc_loss": 0.5}}
