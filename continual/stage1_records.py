@@ -133,8 +133,8 @@ def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluat
     missing = [k for k in REQUIRED if k not in summary]
     if missing:
         raise ValueError(f"stage-1 summary lacks {', '.join(missing)}")
-    if checkpoint is not None:
-        path = Path(checkpoint)
+    path = None if checkpoint is None else Path(checkpoint)
+    if path is not None:
         if not path.is_file():
             raise ValueError(f"checkpoint {path} is not a file")
         size = path.stat().st_size
@@ -142,8 +142,8 @@ def write_stage1_record(out_dir: str | Path, summary: Mapping[str, Any], evaluat
             raise ValueError(f"checkpoint {path} has {size:,} bytes; a record carries one under "
                              f"{MAX_CHECKPOINT_BYTES:,} (leave --checkpoint out)")
     out = write_record(out_dir, summary, evaluation, command)
-    if checkpoint is not None:
-        shutil.copyfile(checkpoint, out / CHECKPOINT_NAME)
+    if path is not None:
+        shutil.copyfile(path, out / CHECKPOINT_NAME)
     return out
 
 
