@@ -1,6 +1,6 @@
 # rebuild small_x3 stage 1 after the machine change (data/ and runs/ lost), then BC -> DAgger round 1 -> eval houses, seed 0
 set -ex
-cd /work/snap1
+cd "$(dirname "$0")/../../.."   # the repository root (this script lives in its benchmarks/stage1 record)
 PY=.venv/bin/python
 date
 time $PY scripts/collect_demos.py --split hm3d --preset small_x3 --stages 1 --expert search --seed 0 --workers 2
