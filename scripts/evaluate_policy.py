@@ -2,6 +2,7 @@
 
     python scripts/evaluate_policy.py --checkpoint runs/x/stage_1.pt --split hm3d --preset tiny --stages 1
     python scripts/evaluate_policy.py --baseline random --split hm3d --preset tiny --stages 1 --json
+    python scripts/evaluate_policy.py --ensemble runs/a/policy.pt runs/b/policy.pt --preset small --stages 1
     python scripts/evaluate_policy.py --baseline frontier --split hm3d --preset small --stages 1 2 3 4 \
         --pointcloud-dir runs/frontier_maps
 """
@@ -21,7 +22,10 @@ from cnav_sapien.cli import run_cli
 @dataclass
 class Args(DecodingOptions):
     checkpoint: Path | None = None
-    """policy checkpoint written by agents.bc.save_policy (give this or --baseline)"""
+    """policy checkpoint written by agents.bc.save_policy (give this, --ensemble or --baseline)"""
+    ensemble: tuple[Path, ...] = ()
+    """two or more checkpoints acting as one policy: at every step the mean of their action probabilities
+    (`agents.ensemble`; same arch, config, backbones and goal detector)"""
     baseline: str | None = None
     """a policy without learning: random, forward, expert (the shortest-path oracle) or frontier (the zero-shot
     map agent: frontier exploration on its own open3d map + the goal detector beside --backbones)"""
@@ -92,8 +96,9 @@ def main(args: Args) -> None:
     if args.pointcloud_dir is not None and args.baseline != "frontier":
         raise SystemExit("--pointcloud-dir is for --baseline frontier (the map agent)")
     result = run_evaluation(
-        checkpoint=args.checkpoint, baseline=args.baseline, arch=args.arch, backbones_dir=args.backbones,
-        baseline_kwargs=baseline_kwargs, out=args.out, split=args.split, preset=args.preset, stages=args.stages,
+        checkpoint=args.checkpoint, ensemble=args.ensemble, baseline=args.baseline, arch=args.arch,
+        backbones_dir=args.backbones, baseline_kwargs=baseline_kwargs, out=args.out, split=args.split,
+        preset=args.preset, stages=args.stages,
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,
         episodes_limit=args.episodes_limit, house_range=args.house_range, image_size=args.image_size,
         library=args.library, seed=args.seed, decoding_options=args.decoding_options(), video_dir=args.video_dir,

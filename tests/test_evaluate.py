@@ -438,7 +438,7 @@ def test_cli_checkpoint_json(backbones, tmp_path):
     (["--baseline", "walk"], "error: unknown baseline 'walk'"),
     (["--checkpoint", "{bad}"], "is unreadable"),
     (["--checkpoint", "{bad}", "--arch", "rnnn"], "error: unknown arch 'rnnn'"),
-    ([], "error: give exactly one of --checkpoint PATH or --baseline NAME"),
+    ([], "error: give exactly one of --checkpoint PATH, --ensemble PATH PATH [...] or --baseline NAME"),
 ])
 def test_cli_errors_are_one_line(tmp_path, args, message):
     bad = tmp_path / "bad.pt"

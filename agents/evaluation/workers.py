@@ -24,14 +24,20 @@ from .rollout import EpisodeRunner, RolloutPolicy, add_timing, run_groups
 
 def policy_spec(policy: RolloutPolicy) -> dict[str, Any]:
     """A picklable description of `policy` for worker processes: a `NavPolicy` as arch + config + state
-    dict, a baseline as its `spec()`, anything else pickled as it is."""
+    dict, a `PolicyEnsemble` as its members' specs, a baseline as its `spec()`, anything else pickled as it
+    is."""
+    from agents.ensemble import PolicyEnsemble
     from agents.policy import NavPolicy
     from agents.registry import make_policy
 
+    if isinstance(policy, PolicyEnsemble):
+        return {"kind": "ensemble", "labels": list(policy.member_labels),
+                "members": [policy_spec(member) for member in policy.members]}
     if isinstance(policy, NavPolicy):
         state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
         if set(make_policy(policy.arch, policy.config).state_dict()) == set(state):
-            return {"kind": "nav", "arch": policy.arch, "config": policy.config.to_dict(), "state_dict": state}
+            return {"kind": "nav", "arch": policy.arch, "config": policy.config.to_dict(), "state_dict": state,
+                    "backbones_id": getattr(policy, "backbones_id", None)}
     if hasattr(policy, "spec"):
         return {"kind": "baseline", **policy.spec()}
     return {"kind": "object", "policy": policy}
@@ -45,7 +51,12 @@ def build_policy(spec: Mapping[str, Any]) -> RolloutPolicy:
 
         policy = make_policy(spec["arch"], PolicyConfig.from_dict(spec["config"]))
         policy.load_state_dict(spec["state_dict"])
+        policy.backbones_id = spec.get("backbones_id")
         return policy.eval()
+    if spec["kind"] == "ensemble":
+        from agents.ensemble import PolicyEnsemble
+
+        return PolicyEnsemble([build_policy(m) for m in spec["members"]], labels=spec["labels"]).eval()
     if spec["kind"] == "baseline":
         from agents.baselines import make_baseline
 
