@@ -130,3 +130,12 @@ def test_cli_refuses_a_bad_ensemble_in_one_line(extra, message):
                          capture_output=True, text=True)
     assert out.returncode == 2 and out.stderr.strip().startswith(message), out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_module_examples_run():
+    import doctest
+
+    import agents.ensemble as module
+
+    result = doctest.testmod(module)
+    assert result.attempted > 0 and result.failed == 0
