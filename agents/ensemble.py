@@ -39,6 +39,11 @@ from torch import nn
 
 from .policy import NavPolicy
 
+COMBINES = ("mixture", "product")
+"""how members' distributions become one: the mean of their probabilities (a mixture: with sampled actions that
+is a member chosen at random per step) or of their log-probabilities, renormalised (a product of experts: an
+action, a `stop` above all, needs every member to give it weight)"""
+
 
 class EnsembleError(ValueError):
     """Members that cannot act as one policy (fewer than two, another arch, config, backbones or detector)."""
@@ -56,8 +61,12 @@ class PolicyEnsemble(nn.Module):
     `encoder`, `decoder`, `config`, `arch` and `backbones_id` are the first member's: the rollout reads them
     for its checks (input sizes, `max_len`, the goal detector), which are the same for every member."""
 
-    def __init__(self, members: Sequence[NavPolicy], labels: Sequence[str] | None = None):
+    def __init__(self, members: Sequence[NavPolicy], labels: Sequence[str] | None = None,
+                 combine: str = "mixture"):
         super().__init__()
+        if combine not in COMBINES:
+            raise EnsembleError(f"combine must be one of {', '.join(COMBINES)}, got {combine!r}")
+        self.combine = combine
         members = list(members)
         if len(members) < 2:
             raise EnsembleError(f"an ensemble needs at least two policies, got {len(members)}")
@@ -84,7 +93,7 @@ class PolicyEnsemble(nn.Module):
         self.arch = first.arch
         self.config = first.config
         self.backbones_id = getattr(first, "backbones_id", None)
-        self.label = f"ensemble of {len(members)} {first.arch}"
+        self.label = f"ensemble of {len(members)} {first.arch}" + (" (product)" if combine == "product" else "")
 
     @property
     def encoder(self) -> nn.Module:
@@ -98,19 +107,23 @@ class PolicyEnsemble(nn.Module):
         return [member.initial_state(batch_size) for member in self.members]
 
     def act(self, step_obs: Mapping[str, torch.Tensor], state: list[object]) -> tuple[torch.Tensor, list[object]]:
-        """log(mean_i softmax(logits_i)) [B, NUM_ACTIONS] and each member's next state."""
+        """log(mean_i softmax(logits_i)) [B, NUM_ACTIONS] (the mixture; the product: mean_i log_softmax(logits_i),
+        renormalised) and each member's next state."""
         log_probs, states = [], []
         for member, member_state in zip(self.members, state, strict=True):
             logits, next_state = member.act(step_obs, member_state)
             log_probs.append(torch.log_softmax(logits.float(), dim=-1))
             states.append(next_state)
-        return torch.logsumexp(torch.stack(log_probs), dim=0) - math.log(len(log_probs)), states
+        stacked = torch.stack(log_probs)
+        if self.combine == "product":
+            return torch.log_softmax(stacked.mean(dim=0), dim=-1), states
+        return torch.logsumexp(stacked, dim=0) - math.log(len(log_probs)), states
 
 
-def load_ensemble(paths: Sequence[str | Path], arch: str | None = None) -> PolicyEnsemble:
+def load_ensemble(paths: Sequence[str | Path], arch: str | None = None, combine: str = "mixture") -> PolicyEnsemble:
     """The checkpoints at `paths` (two or more, each checked against `arch` when given) as one policy."""
     from .bc import load_policy
 
     if len(paths) < 2:
         raise EnsembleError(f"an ensemble needs at least two checkpoints, got {len(paths)}")
-    return PolicyEnsemble([load_policy(p, arch) for p in paths], labels=[str(p) for p in paths])
+    return PolicyEnsemble([load_policy(p, arch) for p in paths], labels=[str(p) for p in paths], combine=combine)

@@ -26,6 +26,9 @@ class Args(DecodingOptions):
     ensemble: tuple[Path, ...] = ()
     """two or more checkpoints acting as one policy: at every step the mean of their action probabilities
     (`agents.ensemble`; same arch, config, backbones and goal detector)"""
+    ensemble_combine: str = "mixture"
+    """--ensemble: mixture (mean of the members' probabilities) or product (mean of their log-probabilities,
+    renormalised: an action needs every member's weight)"""
     baseline: str | None = None
     """a policy without learning: random, forward, expert (the shortest-path oracle) or frontier (the zero-shot
     map agent: frontier exploration on its own open3d map + the goal detector beside --backbones)"""
@@ -96,7 +99,8 @@ def main(args: Args) -> None:
     if args.pointcloud_dir is not None and args.baseline != "frontier":
         raise SystemExit("--pointcloud-dir is for --baseline frontier (the map agent)")
     result = run_evaluation(
-        checkpoint=args.checkpoint, ensemble=args.ensemble, baseline=args.baseline, arch=args.arch,
+        checkpoint=args.checkpoint, ensemble=args.ensemble, ensemble_combine=args.ensemble_combine,
+        baseline=args.baseline, arch=args.arch,
         backbones_dir=args.backbones, baseline_kwargs=baseline_kwargs, out=args.out, split=args.split,
         preset=args.preset, stages=args.stages,
         categories=args.categories, workers=args.workers, batch_envs=args.batch_envs, max_steps=args.max_steps,

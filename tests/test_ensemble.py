@@ -59,6 +59,23 @@ def test_act_is_the_mixture_of_the_members_each_with_its_own_state():
     assert ensemble.label == "ensemble of 2 rnn" and ensemble.arch == "rnn"
 
 
+def test_the_product_is_the_renormalised_mean_of_log_probabilities():
+    """combine="product": softmax(logits) is proportional to the geometric mean of the members'
+    probabilities, so an action one member gives no weight gets none; an unknown combine is one line."""
+    a, b = _policy(seed=0), _policy(seed=1)
+    product = PolicyEnsemble([a, b], combine="product")
+    step = _steps(1)[0]
+    with torch.no_grad():
+        logits, _ = product.act(step, product.initial_state(3))
+        la, _ = a.act(step, a.initial_state(3))
+        lb, _ = b.act(step, b.initial_state(3))
+    geometric = (la.softmax(-1) * lb.softmax(-1)).sqrt()
+    assert torch.allclose(logits.softmax(-1), geometric / geometric.sum(-1, keepdim=True), atol=1e-6)
+    assert product.label == "ensemble of 2 rnn (product)"
+    with pytest.raises(EnsembleError, match="combine must be one of mixture, product"):
+        PolicyEnsemble([a, b], combine="vote")
+
+
 def test_an_ensemble_of_one_policy_twice_plays_as_that_policy():
     """Closed loop in the simulator (sampled actions, seeded per episode, so the agent moves): the same
     episodes as the policy alone; and with two workers (the members travel as specs) the same again."""
@@ -76,7 +93,8 @@ def test_an_ensemble_of_one_policy_twice_plays_as_that_policy():
     alone = evaluate_policy(policy, backbones, **kwargs)
     twice = PolicyEnsemble([policy, walker()])
     together = evaluate_policy(twice, backbones, **kwargs)
-    in_workers = evaluate_policy(twice, backbones, workers=2, **kwargs)
+    in_workers = evaluate_policy(PolicyEnsemble([policy, walker()], combine="product"), backbones, workers=2,
+                                 **kwargs)  # a product of one policy with itself is that policy too
     def outcome(result):  # p(stop) through log-mean-exp differs from the policy's own in the last float bits
         return [{k: v for k, v in e.to_json().items() if k != "stop_prob"} for e in result.episodes]
 

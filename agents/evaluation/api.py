@@ -165,12 +165,12 @@ def rollout_episodes(
 
 def run_evaluation(*, checkpoint: str | Path | None = None, baseline: str | None = None, arch: str | None = None,
                    backbones_dir: str | Path | None = None, baseline_kwargs: Mapping[str, Any] | None = None,
-                   out: str | Path | None = None, ensemble: Sequence[str | Path] = (), **eval_kwargs: Any
-                   ) -> EvalResult:
+                   out: str | Path | None = None, ensemble: Sequence[str | Path] = (),
+                   ensemble_combine: str = "mixture", **eval_kwargs: Any) -> EvalResult:
     """What `scripts/evaluate_policy.py` does: load a policy checkpoint (checked against `arch` when given), or
-    two or more as one `agents.ensemble.PolicyEnsemble` (`ensemble`), with its backbones (`backbones_dir`,
-    default the shipped ones), or build a baseline, evaluate it with `evaluate_policy(**eval_kwargs)` and write
-    the JSON to `out` when given."""
+    two or more as one `agents.ensemble.PolicyEnsemble` (`ensemble`, combined by `ensemble_combine`), with its
+    backbones (`backbones_dir`, default the shipped ones), or build a baseline, evaluate it with
+    `evaluate_policy(**eval_kwargs)` and write the JSON to `out` when given."""
     if sum((checkpoint is not None, baseline is not None, bool(ensemble))) != 1:
         raise EvaluationError("give exactly one of --checkpoint PATH, --ensemble PATH PATH [...] or --baseline NAME")
     if checkpoint is not None or ensemble:
@@ -181,7 +181,8 @@ def run_evaluation(*, checkpoint: str | Path | None = None, baseline: str | None
         from agents.registry import check_arch
 
         arch = None if arch is None else check_arch(arch)
-        policy = load_policy(checkpoint, arch) if checkpoint is not None else load_ensemble(list(ensemble), arch)
+        policy = (load_policy(checkpoint, arch) if checkpoint is not None
+                  else load_ensemble(list(ensemble), arch, ensemble_combine))
         backbones = load_backbones(backbones_dir) if backbones_dir is not None else default_backbones()
     else:
         from agents.baselines import make_baseline

@@ -31,7 +31,7 @@ def policy_spec(policy: RolloutPolicy) -> dict[str, Any]:
     from agents.registry import make_policy
 
     if isinstance(policy, PolicyEnsemble):
-        return {"kind": "ensemble", "labels": list(policy.member_labels),
+        return {"kind": "ensemble", "labels": list(policy.member_labels), "combine": policy.combine,
                 "members": [policy_spec(member) for member in policy.members]}
     if isinstance(policy, NavPolicy):
         state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
@@ -56,7 +56,8 @@ def build_policy(spec: Mapping[str, Any]) -> RolloutPolicy:
     if spec["kind"] == "ensemble":
         from agents.ensemble import PolicyEnsemble
 
-        return PolicyEnsemble([build_policy(m) for m in spec["members"]], labels=spec["labels"]).eval()
+        return PolicyEnsemble([build_policy(m) for m in spec["members"]], labels=spec["labels"],
+                              combine=spec["combine"]).eval()
     if spec["kind"] == "baseline":
         from agents.baselines import make_baseline
 
