@@ -1,11 +1,12 @@
 """A policy ensemble: several trained checkpoints acting as one policy in a rollout.
 
 Why: behaviour cloning's errors in unseen houses compound, and independently trained policies make different
-ones (section 14 of the EfficientNet study: seeds and data regimes disagree per episode). Averaging their
-action *probabilities* at every step (a mixture, as deep ensembles do; Lakshminarayanan et al. 2017) keeps an
-action only where most members want it, e.g. a `stop` that one member's idiosyncrasy calls. Unlike a weight
-average (`agents.weight_average`, which needs members fine-tuned from one parent and failed on ours) it needs
-nothing shared but the inputs, and costs one forward pass per member per step.
+ones (seeds and data regimes succeed in different episodes). Their distributions are combined at every step
+(`COMBINES`: a mixture, as deep ensembles do, Lakshminarayanan et al. 2017; or a product of experts). Unlike a
+weight average (`agents.weight_average`, which needs members fine-tuned from one parent) it needs nothing shared
+but the inputs, and costs one forward pass per member per step. Measured on the stage-1 policies with sampled
+actions, both combinations scored under either member (docs/experiments/2026-12-18-efficientnet-stage1.md,
+section 17): a tool for the question, not a default.
 
 Each member keeps its own decoder state; they read the same step observations (same backbones, same bev map),
 so the members must share arch, policy config and backbones. The stop gate and the other detector options of
@@ -55,8 +56,8 @@ def _detector_state(policy: NavPolicy) -> dict[str, torch.Tensor] | None:
 
 
 class PolicyEnsemble(nn.Module):
-    """Members' action probabilities averaged at every step; `act` returns the log of the mean, so that
-    `softmax(logits)` is the mixture and every decoding option applies to it unchanged.
+    """Members' distributions combined at every step (`combine`, one of `COMBINES`); `act` returns normalised
+    log-probabilities, so that `softmax(logits)` is the combination and every decoding option applies unchanged.
 
     `encoder`, `decoder`, `config`, `arch` and `backbones_id` are the first member's: the rollout reads them
     for its checks (input sizes, `max_len`, the goal detector), which are the same for every member."""
@@ -72,6 +73,7 @@ class PolicyEnsemble(nn.Module):
             raise EnsembleError(f"an ensemble needs at least two policies, got {len(members)}")
         names = list(labels) if labels is not None else [f"member {i}" for i in range(len(members))]
         first = members[0]
+        theirs = _detector_state(first)
         for name, member in zip(names[1:], members[1:], strict=True):
             if member.arch != first.arch:
                 raise EnsembleError(f"{name} is arch {member.arch!r}, {names[0]} is {first.arch!r}: "
@@ -83,7 +85,7 @@ class PolicyEnsemble(nn.Module):
             if getattr(member, "backbones_id", None) != getattr(first, "backbones_id", None):
                 raise EnsembleError(f"{name} was trained on backbones {getattr(member, 'backbones_id', None)}, "
                                     f"{names[0]} on {getattr(first, 'backbones_id', None)}")
-            mine, theirs = _detector_state(member), _detector_state(first)
+            mine = _detector_state(member)
             if (mine is None) != (theirs is None) or (mine is not None and any(
                     not torch.equal(mine[k], theirs[k]) for k in theirs)):
                 raise EnsembleError(f"{name} holds another goal detector than {names[0]}: the stop gate reads "
