@@ -199,12 +199,17 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     return run_dir
 
 
-def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData], image_size: int, per_category: int) -> int:
+def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData | None], image_size: int,
+                     per_category: int) -> int:
     """Bytes that raw-trajectory replay of `per_category` trajectories per seen category would store
-    (RGB uint8 + depth float32 per frame, plus the small per-step keys), from the demos' mean lengths."""
+    (RGB uint8 + depth float32 per frame, plus the small per-step keys), from the demos' mean lengths of the
+    stages whose demonstrations the run loaded (a method that keeps no data skips a given stage 1's: then the
+    reference covers stages 2-4 only; the methods that compare against it, replay and cnav, load them all)."""
     frame = image_size * image_size * 3 + image_size * image_size * 4 + 64
     total = 0
     for data in stages_data:
+        if data is None:  # a stage whose demonstrations the run never loaded (`needs_untrained_stage_data`)
+            continue
         lengths: dict[int, list[int]] = {}
         for t in data.cache.trajectories:
             lengths.setdefault(t["category"], []).append(t["length"])
@@ -235,12 +240,19 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     for k, stage in enumerate(cfg.stage_order):
         new = list(stage_categories(cfg.split, stage))
         seen += new
-        t_data = time.perf_counter()
-        data = stage_features(cfg, stage, backbones)
-        data_seconds = time.perf_counter() - t_data
-        data.previous = list(stages_data)
-        stages_data.append(data)
         stage_dir = run_dir / f"stage_{k + 1}"
+        t_data = time.perf_counter()
+        untrained = k == 0 and (first_policy is not None or cfg.first_stage_from) \
+            and not (stage_dir / "done.json").exists()
+        if untrained and not strategy.needs_untrained_stage_data():
+            data = None  # nothing reads this stage's demonstrations: not collected, not encoded
+            print(f"stage {k + 1} ({stage}) is not trained and {cfg.method} keeps no data: its demonstrations "
+                  "are not loaded")
+        else:
+            data = stage_features(cfg, stage, backbones)
+            data.previous = [d for d in stages_data if d is not None]
+        data_seconds = time.perf_counter() - t_data
+        stages_data.append(data)
         if (stage_dir / "done.json").exists():
             policy = load_policy(stage_dir / "policy.pt", cfg.arch)
             strategy = load_strategy(stage_dir / "strategy")

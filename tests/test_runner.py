@@ -372,6 +372,29 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
         prepare_run_dir(_cfg(tmp_path, first_stage_policy=str(moved), max_train_steps=1), create=False)
 
 
+def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(finished_run, tmp_path, monkeypatch):
+    """A method that keeps no data (finetune, LwF, merge, LoRA) started from a given stage-1 checkpoint never
+    asks for stage 1's demonstrations (on a fresh machine that is a collection and an encoding nobody reads);
+    replay and cnav keep them, joint trains on them later: those load every stage."""
+    import continual.runner as runner
+    from continual.strategies import make_strategy
+
+    keeps = {m: make_strategy(m, arch="transformer").needs_untrained_stage_data()
+             for m in ("finetune", "lwf", "merge", "lora", "replay", "cnav", "joint")}
+    assert keeps == {"finetune": False, "lwf": False, "merge": False, "lora": False,
+                     "replay": True, "cnav": True, "joint": True}
+    cfg, _, results = finished_run
+    checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
+    asked: list[int] = []
+    real = runner.stage_features
+    monkeypatch.setattr(runner, "stage_features", lambda c, stage, b: asked.append(stage) or real(c, stage, b))
+    run = runner.run_stages(_cfg(tmp_path, method="finetune", first_stage_policy=str(checkpoint),
+                                 max_train_steps=1), progress=False)
+    assert asked == [2, 3, 4]
+    assert run["stages"][0]["sr"] == results["stages"][0]["sr"] and len(run["stages"]) == 4
+    assert run["memory"]["raw_replay_bytes"] > 0  # the reference over the stages it loaded (2-4)
+
+
 def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finished_run, capsys):
     """Encoding a stage holds an flock on the backbone's feature folder: a second run needing the same stage
     says it waits, blocks while the folder is held, then loads the finished cache (no second encoding)."""

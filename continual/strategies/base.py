@@ -308,6 +308,15 @@ class Strategy:
         checks the claim bitwise for every registered method."""
         return True
 
+    def needs_untrained_stage_data(self) -> bool:
+        """Whether a stage the runner does not train (stage 1 given as a checkpoint or adopted from another
+        run) must still load its demonstrations: a method that keeps them (`memory_kind`: replay's
+        trajectories, cnav's feature buffer, filled in `finish_stage`) or trains on earlier stages' data
+        (`uses_previous_stages`: joint) does. The others (finetune, LwF, merge, LoRA) get `stage_data=None`
+        in that stage's hooks, which saves a fresh machine collecting and encoding ~100k frames (~36 min of
+        a `small` run) that nothing reads."""
+        return self.memory_kind is not None or self.uses_previous_stages
+
     # ---- memory report -------------------------------------------------------------------------------
     def memory_bytes(self) -> int:
         """Bytes of the data the method keeps between stages (buffer, stored trajectories); 0 by default."""
