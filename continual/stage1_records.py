@@ -78,7 +78,8 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
         "sr_pooled": round(pooled, 2), "outcomes": counts,
         "per_category": {c: {"sr": round(v["sr"], 2), "spl": round(v["spl"], 2), "episodes": v["episodes"]}
                          for c, v in evaluation["per_category"].items()},
-        "decoding": evaluation.get("decoding"), "stop_gate": evaluation.get("stop_gate"),
+        "decoding": evaluation.get("decoding"), "decoding_seed": int(evaluation.get("seed") or 0),
+        "stop_gate": evaluation.get("stop_gate"),
         "stop_distance": evaluation.get("stop_distance", 0.0),
         "stop_approach": evaluation.get("stop_approach", 0.0),
         "eval_seconds": round(float(evaluation["seconds"]), 1), "eval_steps": evaluation["steps"],

@@ -4,8 +4,12 @@
     python scripts/compare_stage1.py --a benchmarks/stage1/X_s0_eval benchmarks/stage1/X_s1_eval \
         --b benchmarks/stage1/Y_s0_eval benchmarks/stage1/Y_s1_eval --json
 
-A setting is one committed record (one training seed) or several (their mean over seeds); every record must
-hold the same episodes (`continual.stage1_compare`).
+    python scripts/compare_stage1.py --a benchmarks/stage1/X_s0_eval benchmarks/stage1_draws/X_s0_eval_d1 \
+        benchmarks/stage1/X_s1_eval benchmarks/stage1_draws/X_s1_eval_d1 --b ...
+
+A setting is one committed record (one training seed) or several (their mean over seeds); records of one
+training seed with different `decoding_seed`s are decoding draws of that policy, averaged per episode first.
+Every record must hold the same episodes (`continual.stage1_compare`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from cnav_sapien.cli import run_cli
 @dataclass
 class Args:
     a: tuple[Path, ...]
-    """record folders of setting A (benchmarks/stage1/<name>; one per training seed)"""
+    """record folders of setting A (benchmarks/stage1/<name>; one per training seed, or one per decoding draw)"""
     b: tuple[Path, ...]
     """record folders of setting B"""
     json: bool = False

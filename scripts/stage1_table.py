@@ -2,6 +2,7 @@
 
     python scripts/stage1_table.py            # print the table of every record
     python scripts/stage1_table.py --write    # README's table (eval houses) and benchmarks/stage1/README.md
+    python scripts/stage1_table.py --records benchmarks/stage1_draws --readme None --write
 
 tests/test_stage1_records.py checks that both equal the generated ones.
 """
@@ -20,8 +21,9 @@ from cnav_sapien.cli import run_cli
 class Args:
     records: Path = Path("benchmarks/stage1")
     """folder of stage-1 records (one sub-folder each, with summary.json)"""
-    readme: Path = Path("README.md")
-    """README whose table --write replaces"""
+    readme: Path | None = Path("README.md")
+    """README whose table --write replaces (None: only the records folder's README.md, e.g. for
+    benchmarks/stage1_draws, whose decoding draws README does not list)"""
     write: bool = False
     """replace README's table (eval-house records) and write the records folder's README.md (all of them)
     instead of printing"""
@@ -39,8 +41,9 @@ def main(args: Args) -> None:
 
     records = read_stage1_records(args.records)
     if args.write:
-        table = format_stage1_table(records, README_HOUSE_RANGES)
-        args.readme.write_text(replace_readme_stage1_table(args.readme.read_text(), table))
+        if args.readme is not None:
+            table = format_stage1_table(records, README_HOUSE_RANGES)
+            args.readme.write_text(replace_readme_stage1_table(args.readme.read_text(), table))
         (args.records / RECORDS_INDEX).write_text(records_index(records))
     else:
         print(format_stage1_table(records))

@@ -64,11 +64,31 @@ def test_a_setting_of_two_seeds_is_their_mean_and_has_no_episode_pairs():
     assert c["difference"]["value"] == 0.0 and c["difference"]["verdict"] == "undecided"
 
 
+def test_decoding_draws_of_a_seed_are_averaged_per_episode_before_seeds_are_drawn():
+    """Two draws of seed 0 (12 and 18 of 30) and two of seed 1 (6 and 12): SR is the mean of all four (40),
+    one seed's two draws are one record of their per-episode mean (episodes 0-11 always, 12-17 half: 50), and a
+    repeated (seed, draw) pair is refused."""
+    a = [("A0d0", 0, episodes(set(range(12))), 0), ("A0d1", 0, episodes(set(range(18))), 1),
+         ("A1d0", 1, episodes(set(range(6))), 0), ("A1d1", 1, episodes(set(range(12))), 1)]
+    b = [("B0", 0, episodes(set(range(15)))), ("B1", 1, episodes(set(range(15))))]
+    c = compare_settings(a, b)
+    assert c["a"]["sr"] == 40.0 and c["a"]["seeds"] == [0, 1]
+    assert c["a"]["decoding_seeds"] == {"0": [0, 1], "1": [0, 1]}
+    assert c["difference"]["value"] == -10.0
+    low, high = c["a"]["sr_ci95"]
+    assert low < 40.0 < high
+    merged = compare_settings(a[:2], [("B0", 0, episodes(set(range(15))))])
+    assert merged["a"]["sr"] == 50.0 and "pairs" not in merged
+    assert "4 decoding draws" in format_comparison(c)
+    with pytest.raises(CompareError, match="repeats a \\(training seed, decoding seed\\) pair"):
+        compare_settings([*a, ("again", 1, episodes(set()), 1)], b)
+
+
 def test_refuses_other_episodes_and_repeated_seeds():
     rows = episodes({1})
     with pytest.raises(CompareError, match="other episodes than A"):
         compare_settings([("A", 0, rows)], [("B", 0, episodes({1}, n_per_category=9))])
-    with pytest.raises(CompareError, match="repeats a training seed"):
+    with pytest.raises(CompareError, match="repeats a \\(training seed, decoding seed\\) pair"):
         compare_settings([("A0", 0, rows), ("A1", 0, rows)], [("B", 0, rows)])
     with pytest.raises(CompareError, match="at least one record"):
         compare_settings([], [("B", 0, rows)])
@@ -78,9 +98,11 @@ def test_cli_reads_committed_records_and_refuses_a_folder_that_is_not_one(tmp_pa
     for name, seed, wins in (("a_s0", 0, set(range(20))), ("b_s0", 0, set(range(10)))):
         folder = tmp_path / name
         folder.mkdir()
-        (folder / "summary.json").write_text(json.dumps({"seed": seed}))
+        (folder / "summary.json").write_text(json.dumps({"seed": seed, **({"decoding_seed": 3} if name == "b_s0"
+                                                                            else {})}))
         (folder / "episodes.json").write_text(json.dumps(episodes(wins)))
     assert read_record(tmp_path / "a_s0")[:2] == ("a_s0", 0)
+    assert read_record(tmp_path / "a_s0")[3] == 0 and read_record(tmp_path / "b_s0")[3] == 3  # 0 where none
     out = subprocess.run([sys.executable, "scripts/compare_stage1.py", "--a", str(tmp_path / "a_s0"), "--b",
                           str(tmp_path / "b_s0"), "--json"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

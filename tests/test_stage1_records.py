@@ -58,6 +58,8 @@ def test_outcomes_and_summary_and_files(tmp_path):
     assert all(k in summary for k in REQUIRED)
     assert summary["episodes"] == 8 and summary["sr_ci95"] == wilson_interval(3, 8)
     assert summary["train"]["final_bc_loss"] == 0.5
+    assert summary["decoding_seed"] == 0 and stage1_summary({**ev, "seed": 2}, arch="bev", setting="test", seed=0,
+                                                            house_range="eval")["decoding_seed"] == 2
     write_stage1_record(tmp_path / "r1", summary, ev, "python x.py")
     assert (tmp_path / "r1" / "command.txt").read_text() == "python x.py\n"
     assert len(json.loads((tmp_path / "r1" / "episodes.json").read_text())) == 8
@@ -128,3 +130,8 @@ def test_readme_stage1_table_is_the_generated_one():
     assert (root / "benchmarks" / "stage1" / RECORDS_INDEX).read_text() == records_index(records), (
         "benchmarks/stage1/README.md is stale: python scripts/stage1_table.py --write")
     assert records_index(records).count("\n| ") == len(records) + 1  # header + one row per record
+    draws = root / "benchmarks" / "stage1_draws"  # decoding draws of committed policies: indexed, not in README
+    if draws.is_dir():
+        assert (draws / RECORDS_INDEX).read_text() == records_index(read_stage1_records(draws)), (
+            "benchmarks/stage1_draws/README.md is stale: python scripts/stage1_table.py --records "
+            "benchmarks/stage1_draws --readme None --write")
