@@ -1,7 +1,7 @@
 #!/bin/bash
 # Journal section 18: decoding draws 1-3 of the committed stage-1 checkpoints (pre-registered).
 set -u
-cd /work/snap1
+cd "$(dirname "$0")/../.."  # the repository root
 mkdir -p runs/draws
 for rec in x3r3 smallr2; do
   if [ $rec = x3r3 ]; then name=bev_effnet_search_x3_cues_dagger3_sample_gate03; preset=small_x3;

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Journal section 18: each decoding draw of runs/draws/ as a record under benchmarks/stage1_draws/.
 set -eu
-cd /work/main
+cd "$(dirname "$0")/../.."  # the repository root
 for rec in x3r3 smallr2; do
   if [ $rec = x3r3 ]; then name=bev_effnet_search_x3_cues_dagger3_sample_gate03; preset=small_x3;
   else name=bev_effnet_search_cues_dagger2_sample_gate03; preset=small; fi
