@@ -134,18 +134,19 @@ def feature_cache_dir(cfg, stage: int, backbones_id: str) -> Path:
 
 
 def stage_features(cfg, stage: int, backbones) -> FeatureStageData:
-    """Demonstrations of `stage` (collected if missing) encoded by `backbones` (cached)."""
+    """Demonstrations of `stage` (collected if missing, with `DEMO_SEED` whatever the run's training seed)
+    encoded by `backbones` (cached)."""
     from agents.feature_cache import FeatureCache, backbone_id, build_feature_cache
-    from cnav_sapien.demos import DemoError, collect_stage, load_stage
+    from cnav_sapien.demos import DEMO_SEED, DemoError, collect_stage, load_stage
 
     demo_args = dict(noise=cfg.demo_noise, expert=cfg.demo_expert)
     try:
         demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
     except FileNotFoundError:
         try:
-            collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=cfg.seed, **demo_args)
-        except DemoError as error:  # a run of another seed may have collected the stage while this one waited
-            try:  # for the folder's lock: use its demonstrations, as a run started after it does
+            collect_stage(cfg.split, cfg.preset, stage, workers=cfg.collect_workers, seed=DEMO_SEED, **demo_args)
+        except DemoError as error:  # the folder holds the stage collected with other arguments (another seed, by
+            try:  # hand or by an older run, while this one waited for its lock): use it, as a run started later does
                 demos = load_stage(cfg.split, cfg.preset, stage, **demo_args)
             except FileNotFoundError:  # not that: the collection's own error (e.g. no disk room for the merge)
                 raise error from None

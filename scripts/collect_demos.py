@@ -14,7 +14,7 @@ from pathlib import Path
 
 import tyro
 
-from cnav_sapien.demos import DemoError, collect_demos
+from cnav_sapien.demos import DEMO_SEED, DemoError, collect_demos
 
 
 @dataclass
@@ -35,8 +35,9 @@ class Args:
     noise: float | None = None
     """DART noise: probability of a random movement action instead of the expert's (None: the preset's,
     small 0.2)"""
-    seed: int = 0
-    """seed of the noise"""
+    seed: int = DEMO_SEED
+    """seed of the noise (the default is the one every training run collects with, so runs of any training seed
+    share these demonstrations and their cached features)"""
     library: str | None = None
     """furniture library (None: the preset's)"""
     progress: bool = True

@@ -53,11 +53,12 @@ def test_holdout_houses_pick_the_weights_by_held_out_loss(tmp_path):
 
 def test_stage_features_surfaces_the_collections_own_error_and_keeps_the_seed_race(monkeypatch):
     """A collection error reaches the user as it is (e.g. no disk room for the merge), not as a later
-    "incomplete"; but where another run collected the stage meanwhile (its seed refused), its demos are used."""
+    "incomplete"; but where another run collected the stage meanwhile (its arguments refused), its demos are
+    used; a run of training seed 1 collects with `DEMO_SEED`."""
     import agents.feature_cache as feature_cache
     import cnav_sapien.demos as demos_module
     from agents.training import stage_features
-    from cnav_sapien.demos import DemoError, DemoNotFoundError
+    from cnav_sapien.demos import DEMO_SEED, DemoError, DemoNotFoundError
 
     class Reached(Exception):
         pass
@@ -70,7 +71,7 @@ def test_stage_features_surfaces_the_collections_own_error_and_keeps_the_seed_ra
     collected: list[int] = []
 
     def collect(*args, **kwargs):
-        collected.append(1)
+        collected.append(kwargs["seed"])
         raise DemoError("merging needs 9.9 GiB free on its disk, 0.0 GiB are")
 
     def never_loads(*args, **kwargs):
@@ -92,4 +93,4 @@ def test_stage_features_surfaces_the_collections_own_error_and_keeps_the_seed_ra
     monkeypatch.setattr(demos_module, "load_stage", loads_after_the_race)
     with pytest.raises(Reached):  # past the collection's error, on to the features of the loaded demos
         stage_features(cfg, 1, backbones=None)
-    assert len(collected) == 2
+    assert collected == [DEMO_SEED, DEMO_SEED]  # the training seed (1) does not pick the demonstrations

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .collect import ExpertPolicy, collect_demos, collect_stage
+from .collect import DEMO_SEED, ExpertPolicy, collect_demos, collect_stage
 from .stats import write_stats
 from .store import ID_KEYS, NEXT_KEYS, DemoError, DemoNotFoundError, DemoStage, demos_root, open_stage, stage_dir
 
@@ -40,5 +40,5 @@ def load_stage(split: str, preset: str, stage: int, root: str | Path | None = No
     return demos
 
 
-__all__ = ["ID_KEYS", "NEXT_KEYS", "DemoError", "DemoNotFoundError", "DemoStage", "ExpertPolicy", "collect_demos",
-           "collect_stage", "load_stage", "stage_dir", "write_stats"]
+__all__ = ["DEMO_SEED", "ID_KEYS", "NEXT_KEYS", "DemoError", "DemoNotFoundError", "DemoStage", "ExpertPolicy",
+           "collect_demos", "collect_stage", "load_stage", "stage_dir", "write_stats"]

@@ -88,6 +88,15 @@ class ExpertPolicy(TensorDictModuleBase):
         return tensordict
 
 
+DEMO_SEED = 0
+"""The seed of every run's demonstrations (the DART noise and the env's): one set per split, preset and expert,
+whatever the training seed. Why fixed: the benchmark's seeds are *training* seeds (issue 21: eval episodes and
+demonstrations fixed across seeds), so that seed-to-seed differences are training noise, and so that a run of
+any seed finds the demonstrations and feature caches another run built. Before, the first run to need a stage
+collected it with its own training seed, so which demonstrations a grid trained on depended on the order its
+runs started."""
+
+
 def _collection_env(env_kwargs: dict, seed: int) -> EnvBase:
     """A worker's env: one torch thread (lavapipe threads come from LP_NUM_THREADS); objects alive after
     start-up are frozen out of the garbage collector, whose full pass ManiSkill runs on every scene rebuild."""
@@ -254,7 +263,7 @@ def _collect(plan: list[tuple[int, int, Episode]], stores: dict[int, StageStore]
 
 
 def collect_demos(split: str, preset: str, stages: Sequence[int] = (1, 2, 3, 4), out_dir: str | Path | None = None,
-                  *, workers: int = 1, seed: int = 0, noise: float | None = None, library: str | None = None,
+                  *, workers: int = 1, seed: int = DEMO_SEED, noise: float | None = None, library: str | None = None,
                   image_size: int | None = None, chunk_frames: int = 1024, frames_per_batch: int = 32,
                   progress: bool = True, stop_after_chunks: int | None = None, write_stats: bool = True,
                   expert: str = "shortest") -> dict:
@@ -342,6 +351,6 @@ def _collect_stages(split: str, preset: str, stages: tuple[int, ...], root: Path
 
 
 def collect_stage(split: str, preset: str, stage: int, out_dir: str | Path | None = None, workers: int = 1,
-                  seed: int = 0, noise: float | None = None, **kwargs) -> dict:
+                  seed: int = DEMO_SEED, noise: float | None = None, **kwargs) -> dict:
     """`collect_demos` for one stage."""
     return collect_demos(split, preset, (stage,), out_dir, workers=workers, seed=seed, noise=noise, **kwargs)
