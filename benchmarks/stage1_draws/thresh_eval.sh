@@ -1,7 +1,8 @@
-# Issue 20, journal section 19: the threshold chosen on val_unseen (pre-registered rule), on eval houses,
-# 2 training seeds x decoding seeds 0-3.
-cd /work/main
-while ! grep -q ALLDONE /work/thresh_val.log; do sleep 20; done
+#!/bin/bash
+# Journal section 19: after `thresh_val.sh 0.15 0.3`, the threshold the pre-registered rule chooses (the higher
+# two-seed val_unseen mean, if above t = 0's 52.0) on eval houses: 2 training seeds x decoding seeds 0-3.
+set -u
+cd "$(dirname "$0")/../.."  # the repository root
 T=$(.venv/bin/python - <<'PY'
 import json
 best = None
