@@ -62,10 +62,10 @@ def _decoding_seed(record: tuple) -> int:
 def _run(name: str, seed: int, draws: Sequence[Sequence[Mapping[str, Any]]]) -> RunResults:
     """One training seed's result: per episode, success and SPL averaged over its decoding draws."""
     categories = sorted({str(e["category"]) for e in draws[0]})
+    by_draw = [{str(e["episode_id"]): e for e in episodes} for episodes in draws]
     per_category = {}
     for category in categories:
         ids = sorted(str(e["episode_id"]) for e in draws[0] if e["category"] == category)
-        by_draw = [{str(e["episode_id"]): e for e in episodes} for episodes in draws]
         success = [sum(float(bool(d[i]["success"])) for d in by_draw) / len(draws) for i in ids]
         spl = [sum(float(d[i]["spl"]) for d in by_draw) / len(draws) for i in ids]
         per_category[category] = CategoryResult(
