@@ -242,8 +242,9 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         seen += new
         stage_dir = run_dir / f"stage_{k + 1}"
         t_data = time.perf_counter()
-        untrained = k == 0 and (first_policy is not None or cfg.first_stage_from) \
-            and not (stage_dir / "done.json").exists()
+        # a given or adopted stage 1 is never trained, finished or not: a resumed run skips its demonstrations
+        # as the first start did (else a resume of a finetune run collects 1,200 trajectories nobody reads)
+        untrained = k == 0 and (first_policy is not None or bool(cfg.first_stage_from))
         if untrained and not strategy.needs_untrained_stage_data():
             data = None  # nothing reads this stage's demonstrations: not collected, not encoded
             print(f"stage {k + 1} ({stage}) is not trained and {cfg.method} keeps no data: its demonstrations "

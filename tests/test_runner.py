@@ -393,6 +393,12 @@ def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(f
     assert asked == [2, 3, 4]
     assert run["stages"][0]["sr"] == results["stages"][0]["sr"] and len(run["stages"]) == 4
     assert run["memory"]["raw_replay_bytes"] > 0  # the reference over the stages it loaded (2-4)
+    # resumed after its last stage (every done.json there), the run still does not ask for stage 1's
+    asked.clear()
+    resumed = runner.run_stages(_cfg(tmp_path, method="finetune", first_stage_policy=str(checkpoint),
+                                     max_train_steps=1), progress=False)
+    assert asked == [2, 3, 4]
+    assert resumed["stages"] == run["stages"] and resumed["memory"] == run["memory"]
 
 
 def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finished_run, capsys):
