@@ -99,30 +99,47 @@ def small_cnn_encoder(backbones) -> Encoder:
     return encode
 
 
-EFFICIENTNET_LAYERS = {"l11": 11, "l13": 13, "l15": 15, "l16": 16, "head": 17}
-"""probed maps: after 11, 13, 15, 16 blocks (112, 192, 192, 320 channels) and the 1x1 head conv (1280)"""
+def probe_layers(variant: str = "lite0") -> dict[str, int]:
+    """The maps probed for a Lite variant, named by their block count: the ends of the stride-16 stage (5), of
+    the stride-32 stage (6) and half-way through it, of the last stage (7), and the 1x1 head conv. Lite0:
+    blocks 11, 13, 15, 16 (112, 192, 192, 320 channels) and 17; Lite1 / Lite2: 15, 18, 20, 21 and 22."""
+    from .efficientnet import LITE_STAGES, head_layer
+
+    ends = np.cumsum([stage[0] for stage in LITE_STAGES[variant]]).tolist()
+    layers = [ends[4], ends[4] + (LITE_STAGES[variant][5][0] + 1) // 2, ends[5], ends[6]]
+    return {**{f"l{n}": int(n) for n in layers}, "head": head_layer(variant)}
+
+
+EFFICIENTNET_LAYERS = probe_layers("lite0")
+"""Lite0's probed maps: after 11, 13, 15, 16 blocks (112, 192, 192, 320 channels) and the 1x1 head conv (1280)"""
 POOLINGS = {"mean": (1, 1), "grid2": (2, 2)}
+EFFICIENTNET_VARIANTS = ("lite0",)
+"""probed by default; Lite1 / Lite2 when their weight packages are installed and asked for (`variants`)"""
 
 
-def efficientnet_encoder(image_sizes: tuple[int, ...] = (128,)) -> Encoder:
-    """EfficientNet-Lite0 at every `EFFICIENTNET_LAYERS` map and `POOLINGS` pooling, from one pass per input
-    size; names like `efficientnet_lite0_l15_mean` (`_160px` appended for inputs other than 128 px)."""
+def efficientnet_encoder(image_sizes: tuple[int, ...] = (128,), variant: str = "lite0",
+                         normalisations: tuple[str, ...] = ("imagenet",)) -> Encoder:
+    """An EfficientNet-Lite variant at every `probe_layers(variant)` map and `POOLINGS` pooling, from one pass
+    per input size and normalisation (`agents.efficientnet.NORMALISATIONS`); names like
+    `efficientnet_lite0_l15_mean` (`_160px` appended for inputs other than 128 px, `_inception` for that
+    normalisation)."""
     import torch.nn.functional as F
 
-    from .efficientnet import imagenet_normalise, load_efficientnet_lite0
+    from .efficientnet import NORMALISATIONS, imagenet_normalise, load_efficientnet_lite
 
-    net = load_efficientnet_lite0().to(memory_format=torch.channels_last)
+    net = load_efficientnet_lite(variant).to(memory_format=torch.channels_last)
+    layers = probe_layers(variant)
 
     def encode(rgb, depth):
         out = {}
-        for size in image_sizes:
-            x = imagenet_normalise(rgb, size).contiguous(memory_format=torch.channels_last)
-            maps = net.feature_maps(x, list(EFFICIENTNET_LAYERS.values()))
-            suffix = "" if size == 128 else f"_{size}px"
-            for lname, layer in EFFICIENTNET_LAYERS.items():
+        for size, norm in ((size, norm) for size in image_sizes for norm in normalisations):
+            x = imagenet_normalise(rgb, size, *NORMALISATIONS[norm]).contiguous(memory_format=torch.channels_last)
+            maps = net.feature_maps(x, list(layers.values()))
+            suffix = ("" if size == 128 else f"_{size}px") + ("" if norm == "imagenet" else f"_{norm}")
+            for lname, layer in layers.items():
                 for pname, grid in POOLINGS.items():
-                    out[f"efficientnet_lite0_{lname}_{pname}{suffix}"] = F.adaptive_avg_pool2d(maps[layer], grid
-                                                                                              ).flatten(1)
+                    out[f"efficientnet_{variant}_{lname}_{pname}{suffix}"] = F.adaptive_avg_pool2d(
+                        maps[layer], grid).flatten(1)
         return out
     return encode
 
@@ -243,8 +260,9 @@ def score_zero_shot(preset: str = "small", *, frames: int = 2800, cache_dir: Pat
 
 
 def probe_backbones(preset: str = "small", *, frames: int = 2800, cache_dir: Path | None = None,
-                    clip_checkpoint: Path | None = None, image_sizes: tuple[int, ...] = (128,), seed: int = 0
-                    ) -> dict[str, dict]:
+                    clip_checkpoint: Path | None = None, image_sizes: tuple[int, ...] = (128,), seed: int = 0,
+                    variants: tuple[str, ...] = EFFICIENTNET_VARIANTS,
+                    normalisations: tuple[str, ...] = ("imagenet",)) -> dict[str, dict]:
     """Render (or load) `frames` labelled frames in val and in eval houses, encode them with every candidate
     backbone and probe each: the JSON `scripts/probe_backbones.py --json` prints."""
     from cnav_sapien.assets import data_root
@@ -256,7 +274,8 @@ def probe_backbones(preset: str = "small", *, frames: int = 2800, cache_dir: Pat
     fit = load_or_render_probe_frames(preset, "val", frames, cache_dir / f"{preset}_val_{frames}.pt", seed=seed)
     test = load_or_render_probe_frames(preset, "eval", frames, cache_dir / f"{preset}_eval_{frames}.pt", seed=seed)
     fit_y, test_y = probe_labels(fit), probe_labels(test)
-    encoders = [small_cnn_encoder(load_backbones(SMALL_BACKBONES_DIR)), efficientnet_encoder(image_sizes)]
+    encoders = [small_cnn_encoder(load_backbones(SMALL_BACKBONES_DIR)),
+                *(efficientnet_encoder(image_sizes, variant, normalisations) for variant in variants)]
     if clip_checkpoint is not None:
         encoders.append(clip_encoder(clip_checkpoint))
     results: dict[str, dict] = {}

@@ -77,3 +77,19 @@ def test_unfitted_scores_are_scored_only_where_a_category_has_enough_examples():
     score = np.arange(40, 0, -1).astype(float)  # ranks every positive of category 0 first
     got = scores_auroc(y, {CATEGORIES[0]: score, CATEGORIES[1]: score, CATEGORIES[2]: -score})
     assert got == {CATEGORIES[0]: 1.0}
+
+
+def test_efficientnet_encoder_names_every_layer_pooling_and_normalisation():
+    """The probe's EfficientNet candidates: each variant's layers (stage ends, by block count), both poolings,
+    and the inception normalisation as its own named candidate with its own features."""
+    from agents.probe import efficientnet_encoder, probe_layers
+
+    assert probe_layers("lite0") == {"l11": 11, "l13": 13, "l15": 15, "l16": 16, "head": 17}
+    assert probe_layers("lite2") == {"l15": 15, "l18": 18, "l20": 20, "l21": 21, "head": 22}
+    rgb = torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8)
+    with torch.inference_mode():
+        out = efficientnet_encoder((128,), "lite0", ("imagenet", "inception"))(rgb, None)
+    assert len(out) == 5 * 2 * 2
+    assert out["efficientnet_lite0_l15_mean"].shape == (2, 192)
+    assert out["efficientnet_lite0_l15_grid2_inception"].shape == (2, 768)
+    assert not torch.allclose(out["efficientnet_lite0_l15_mean"], out["efficientnet_lite0_l15_mean_inception"])
