@@ -448,3 +448,62 @@ def test_a_disk_without_room_for_the_merge_is_one_line_and_keeps_the_chunks(refe
     assert again.get("collection", {}).get("trajectories", 0) == 0  # merged what was there, collected nothing
     assert_same(load_stage("hm3d", "tiny", stage, root).data, stages[stage].data)
     assert not chunks.exists()
+
+
+def test_the_merge_streams_chunk_by_chunk_and_resumes_where_it_was_interrupted(reference, data_root, monkeypatch):
+    """The merge holds one chunk's copy at most (a disk with room for the largest chunk but not for a second
+    copy of them all merges), it resumes after an interruption between chunks without collecting again, and
+    its buffer is what the copy-everything merge made: trajectories sorted by episode, `traj_id` 0..N-1,
+    without the chunks' `index`."""
+    from collections import namedtuple
+
+    from cnav_sapien.demos import store
+
+    _, stages = reference
+    root, stage = data_root / "streamed", STAGES[0]
+    finalize = store.StageStore.finalize
+    monkeypatch.setattr(store.StageStore, "finalize", lambda self: None)  # collect, keep the chunks
+    collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    monkeypatch.setattr(store.StageStore, "finalize", finalize)
+    directory = store.stage_dir("hm3d", "tiny", stage, root)
+    manifest = json.loads((directory / "manifest.json").read_text())
+    assert manifest["status"] == "partial" and len(manifest["chunks"]) >= 3
+    # the buffer the copy-everything merge wrote: every chunk's trajectories sorted by episode
+    pieces = []
+    for chunk in manifest["chunks"]:
+        data = store._open_buffer(directory / "chunks" / chunk["name"], chunk["frames"]).storage[:chunk["frames"]]
+        pieces += [(int(data["episode_index"][a]), data[a:b].exclude("index").clone())
+                   for a, b in store.trajectory_bounds(data["episode_index"])]
+    pieces.sort(key=lambda p: p[0])
+    expected = torch.cat([td.set("traj_id", torch.full((td.shape[0],), i)) for i, (_, td) in enumerate(pieces)])
+    sizes = [store.chunks_bytes(directory / "chunks" / c["name"]) for c in manifest["chunks"]]
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(store.shutil, "disk_usage", lambda path: usage(10**12, 10**12, int(max(sizes) * 1.1)))
+    assert max(sizes) * 1.1 < sum(sizes) * store.FREE_SPACE_MARGIN  # the old merge would have been refused
+
+    calls = []
+    merge_chunk = store.StageStore._merge_chunk
+
+    def interrupted(buffer, path, chunk, chunk_pieces):
+        calls.append(chunk["name"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # killed while merging the second chunk
+        merge_chunk(buffer, path, chunk, chunk_pieces)
+
+    monkeypatch.setattr(store.StageStore, "_merge_chunk", staticmethod(interrupted))
+    with pytest.raises(KeyboardInterrupt):
+        collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    half = json.loads((directory / "manifest.json").read_text())
+    first = manifest["chunks"][0]["name"]
+    assert half["status"] == "partial" and half["merge"]["merged"] == [first]
+    assert not (directory / "chunks" / first).exists() and (directory / "chunks" / calls[1]).is_dir()
+    assert (directory / store.MERGE_DIR).is_dir()
+    monkeypatch.setattr(store.StageStore, "_merge_chunk", staticmethod(merge_chunk))
+    again = collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    assert again.get("collection", {}).get("trajectories", 0) == 0  # merged what was there, collected nothing
+    loaded = load_stage("hm3d", "tiny", stage, root)
+    assert_same(loaded.data, expected)
+    assert_same(loaded.data, stages[stage].data)  # and what one uninterrupted run collects and merges
+    done = json.loads((directory / "manifest.json").read_text())
+    assert "merge" not in done and done["buffer"]["trajectories"] == len(pieces)
+    assert not (directory / "chunks").exists() and not (directory / store.MERGE_DIR).exists()

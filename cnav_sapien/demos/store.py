@@ -5,6 +5,7 @@ Layout (`<root>` is `data/demos`, i.e. `cnav_sapien.assets.data_root() / "demos"
     <root>/<split>/<preset>/stage_<k>/
         manifest.json      format version, arguments, code version, per-episode results, chunks, status
         chunks/chunk_NNNNN/  while collecting: a dumped TensorDictReplayBuffer holding whole trajectories
+        .buffer.merging/   while merging: `buffer/` being filled chunk by chunk (the manifest's `merge` says how far)
         buffer/            once complete: the stage's TensorDictReplayBuffer (`dumps`), sorted by episode
     <root>/<split>/<preset>/stats.json, trajectory_lengths.png
 
@@ -173,6 +174,8 @@ def chunks_bytes(chunks: Path) -> int:
 
 
 FREE_SPACE_MARGIN = 1.02  # the merged buffer drops the chunks' `index` key; 2 % over their bytes leaves slack
+MERGE_DIR = ".buffer.merging"
+"""where `StageStore.finalize` fills `buffer/` before renaming it (kept across an interrupted merge)"""
 
 
 def check_free_space(directory: Path, needed: int) -> None:
@@ -231,8 +234,10 @@ class StageStore:
                     shutil.rmtree(p) if p.is_dir() else p.unlink()
             if self.complete:
                 chunks.rmdir()
-        for p in self.directory.glob(".buffer.tmp-*"):
+        for p in self.directory.glob(".buffer.tmp-*"):  # the merge of older code (one copy, then rename)
             shutil.rmtree(p)
+        if not self.manifest.get("merge") and (self.directory / MERGE_DIR).exists():
+            shutil.rmtree(self.directory / MERGE_DIR)
         if not self.complete and (self.directory / "buffer").exists():
             shutil.rmtree(self.directory / "buffer")
 
@@ -264,32 +269,81 @@ class StageStore:
     def finalize(self) -> None:
         """Merge the chunks into `buffer/` (trajectories sorted by episode, `traj_id` 0..N-1), mark complete.
 
-        The merge writes a second copy of the chunks before it removes them, so it first checks that the disk
-        has room for it: a full disk made the memory-mapped writes die of SIGBUS after an hour of collection
-        (`small_x3`: 31 GB of chunks). Refused, the chunks stay committed and the next call merges them."""
-        check_free_space(self.directory, chunks_bytes(self.directory / "chunks"))
-        pieces = []
-        for chunk in self.manifest["chunks"]:
-            data = _open_buffer(self.directory / "chunks" / chunk["name"], chunk["frames"]).storage[:chunk["frames"]]
-            for start, stop in trajectory_bounds(data["episode_index"]):
-                pieces.append((int(data["episode_index"][start]), data[start:stop]))
-        if not pieces:
-            raise DemoError(f"{self.directory}: every expert trajectory of the stage failed; nothing to keep")
-        pieces.sort(key=lambda p: p[0])
-        ordered = [piece.exclude("index").set("traj_id", torch.full((piece.shape[0],), traj_id))
-                   for traj_id, (_, piece) in enumerate(pieces)]  # memmap views: copied once, into the buffer
-        tmp = self.directory / f".buffer.tmp-{os.getpid()}"
-        frames = _dump_buffer(ordered, tmp)
-        digest = _digest(torch.cat([td.select(*DIGEST_KEYS) for td in ordered]))
+        Streaming, so that the disk never holds two copies of the stage (31 GB of `small_x3` chunks needed 62 GB
+        free with a copy-then-delete merge, and a full disk made the memory-mapped writes die of SIGBUS): the plan
+        (every trajectory's chunk, rows and place in the sorted buffer) goes into the manifest first; then chunk by
+        chunk its trajectories are written at their places in a pre-sized, sparse memory-mapped buffer, the buffer's
+        metadata and the manifest record the chunk as merged, and only then is the chunk deleted. The disk holds
+        the chunks plus one chunk's copy at most (checked first); a merge interrupted anywhere resumes from the
+        manifest at the first chunk it had not recorded, and no committed trajectory exists nowhere."""
+        merge = self.manifest.get("merge") or self._plan_merge()
+        merged = set(merge["merged"])
+        chunks_dir = self.directory / "chunks"
+        pending = [c for c in self.manifest["chunks"] if c["name"] not in merged]
+        check_free_space(self.directory, max((chunks_bytes(chunks_dir / c["name"]) for c in pending), default=0))
+        tmp, frames = self.directory / merge["tmp"], merge["frames"]
+        if merged and (tmp / "storage" / "storage_metadata.json").exists():
+            buffer = _open_buffer(tmp, frames)  # resumed: the chunks merged so far are in place
+        else:
+            if merged:
+                raise DemoError(f"{self.directory}: the manifest says chunks were merged into {tmp.name}, which is "
+                                "gone; the stage directory is corrupt (remove it and collect again)")
+            shutil.rmtree(tmp, ignore_errors=True)
+            buffer = TensorDictReplayBuffer(storage=LazyMemmapStorage(frames, scratch_dir=tmp / "storage"))
+        for chunk in pending:
+            path = chunks_dir / chunk["name"]
+            if not path.is_dir():
+                raise DemoError(f"{self.directory}: chunk {chunk['name']} is neither merged nor on disk; the stage "
+                                "directory is corrupt (remove it and collect again)")
+            self._merge_chunk(buffer, path, chunk, [p for p in merge["pieces"] if p[0] == chunk["name"]])
+            buffer.storage._len = frames  # `set` counts writes; every row has its place (sparse until written)
+            buffer.dumps(tmp)
+            merge = dict(merge, merged=[*merge["merged"], chunk["name"]])
+            self._write_manifest(dict(self.manifest, merge=merge))
+            shutil.rmtree(path)
+        data = buffer.storage[:frames]
+        digest = _digest(data.select(*DIGEST_KEYS))
         if (self.directory / "buffer").exists():
             shutil.rmtree(self.directory / "buffer")
         os.rename(tmp, self.directory / "buffer")
-        manifest = dict(self.manifest, status="complete", chunks=[], buffer=dict(
-            frames=frames, trajectories=len(pieces), files=_file_sizes(self.directory / "buffer"),
+        manifest = {k: v for k, v in self.manifest.items() if k != "merge"}
+        manifest.update(status="complete", chunks=[], buffer=dict(
+            frames=frames, trajectories=merge["trajectories"], files=_file_sizes(self.directory / "buffer"),
             digest=digest))
+        self._write_manifest(manifest)
+        shutil.rmtree(chunks_dir, ignore_errors=True)
+
+    def _plan_merge(self) -> dict:
+        """Where each committed trajectory goes in `buffer/`: [chunk, start, stop, position, traj_id] sorted by
+        episode, written to the manifest before anything is copied."""
+        pieces = []
+        for chunk in self.manifest["chunks"]:
+            episodes = _open_buffer(self.directory / "chunks" / chunk["name"], chunk["frames"]).storage[
+                :chunk["frames"]]["episode_index"]
+            for start, stop in trajectory_bounds(episodes):
+                pieces.append((int(episodes[start]), chunk["name"], start, stop))
+        if not pieces:
+            raise DemoError(f"{self.directory}: every expert trajectory of the stage failed; nothing to keep")
+        pieces.sort(key=lambda p: p[0])
+        plan, position = [], 0
+        for traj_id, (_, name, start, stop) in enumerate(pieces):
+            plan.append([name, start, stop, position, traj_id])
+            position += stop - start
+        merge = dict(tmp=MERGE_DIR, frames=position, trajectories=len(plan), pieces=plan, merged=[])
+        self._write_manifest(dict(self.manifest, merge=merge))
+        return merge
+
+    @staticmethod
+    def _merge_chunk(buffer: TensorDictReplayBuffer, path: Path, chunk: dict, pieces: list[list]) -> None:
+        """Write one chunk's trajectories at their planned places (without the chunk's `index`, `traj_id` set)."""
+        data = _open_buffer(path, chunk["frames"]).storage[:chunk["frames"]]
+        for _, start, stop, position, traj_id in pieces:
+            piece = data[start:stop].exclude("index").set("traj_id", torch.full((stop - start,), traj_id))
+            buffer.storage.set(torch.arange(position, position + stop - start), piece)
+
+    def _write_manifest(self, manifest: dict) -> None:
         _write_json(self.directory / MANIFEST, manifest)
         self.manifest = manifest
-        shutil.rmtree(self.directory / "chunks", ignore_errors=True)
 
 
 class DemoStage:
