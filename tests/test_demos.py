@@ -507,3 +507,18 @@ def test_the_merge_streams_chunk_by_chunk_and_resumes_where_it_was_interrupted(r
     done = json.loads((directory / "manifest.json").read_text())
     assert "merge" not in done and done["buffer"]["trajectories"] == len(pieces)
     assert not (directory / "chunks").exists() and not (directory / store.MERGE_DIR).exists()
+
+
+def test_bench_merge_reports_a_peak_of_the_chunks_plus_one(tmp_path, capsys):
+    """`scripts/bench_merge.py` (small sizes): the merge's peak disk use stays within the chunks plus the largest
+    chunk, far under the two copies a copy-then-delete merge holds, and its temporary folder is removed."""
+    spec = importlib.util.spec_from_file_location("bench_merge_script",
+                                                  Path(__file__).resolve().parent.parent / "scripts" / "bench_merge.py")
+    script = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = script
+    spec.loader.exec_module(script)
+    script.main(script.Args(trajectories=40, length=25, chunk_frames=100, dir=tmp_path, json=True))
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames"] == 1000 and result["chunks"] >= 8 and result["within_target"]
+    assert result["peak_gib"] < 1.5 * result["chunks_gib"] and result["merged_gib"] <= result["chunks_gib"] * 1.02
+    assert list(tmp_path.iterdir()) == []
