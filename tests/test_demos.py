@@ -452,7 +452,8 @@ def test_a_disk_without_room_for_the_merge_is_one_line_and_keeps_the_chunks(refe
 
 def test_the_merge_streams_chunk_by_chunk_and_resumes_where_it_was_interrupted(reference, data_root, monkeypatch):
     """The merge holds one chunk's copy at most (a disk with room for the largest chunk but not for a second
-    copy of them all merges), it resumes after an interruption between chunks without collecting again, and
+    copy of them all merges), it resumes after an interruption in a chunk and after one between renaming the
+    merged buffer and recording it, without collecting again, and
     its buffer is what the copy-everything merge made: trajectories sorted by episode, `traj_id` 0..N-1,
     without the chunks' `index`."""
     from collections import namedtuple
@@ -499,6 +500,19 @@ def test_the_merge_streams_chunk_by_chunk_and_resumes_where_it_was_interrupted(r
     assert not (directory / "chunks" / first).exists() and (directory / "chunks" / calls[1]).is_dir()
     assert (directory / store.MERGE_DIR).is_dir()
     monkeypatch.setattr(store.StageStore, "_merge_chunk", staticmethod(merge_chunk))
+    write_manifest = store.StageStore._write_manifest
+
+    def killed_before_complete(self, manifest):
+        if manifest.get("status") == "complete":
+            raise KeyboardInterrupt  # killed between renaming the merged buffer and saying so
+        write_manifest(self, manifest)
+
+    monkeypatch.setattr(store.StageStore, "_write_manifest", killed_before_complete)
+    with pytest.raises(KeyboardInterrupt):
+        collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
+    assert (directory / "buffer").is_dir() and not list((directory / "chunks").glob("chunk_*"))  # all merged
+    assert json.loads((directory / "manifest.json").read_text())["status"] == "partial"
+    monkeypatch.setattr(store.StageStore, "_write_manifest", write_manifest)
     again = collect_demos("hm3d", "tiny", (stage,), root, workers=1, **FAST)
     assert again.get("collection", {}).get("trajectories", 0) == 0  # merged what was there, collected nothing
     loaded = load_stage("hm3d", "tiny", stage, root)

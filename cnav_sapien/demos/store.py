@@ -238,8 +238,8 @@ class StageStore:
             shutil.rmtree(p)
         if not self.manifest.get("merge") and (self.directory / MERGE_DIR).exists():
             shutil.rmtree(self.directory / MERGE_DIR)
-        if not self.complete and (self.directory / "buffer").exists():
-            shutil.rmtree(self.directory / "buffer")
+        if not self.complete and not self.manifest.get("merge") and (self.directory / "buffer").exists():
+            shutil.rmtree(self.directory / "buffer")  # (with a merge under way, `buffer/` is its finished result)
 
     def add(self, record: TensorDict | None, result: dict) -> None:
         """Buffer one attempted episode: its trajectory (None for a failed one, which is only recorded)."""
@@ -261,8 +261,7 @@ class StageStore:
             manifest["chunks"].append(dict(name=name, frames=frames,
                                            episodes=sorted(int(td["episode_index"][0]) for td in self._kept)))
         manifest["results"].update(self._results)
-        _write_json(self.directory / MANIFEST, manifest)
-        self.manifest = manifest
+        self._write_manifest(manifest)
         self._kept, self._results = [], {}
         return True
 
@@ -282,6 +281,8 @@ class StageStore:
         pending = [c for c in self.manifest["chunks"] if c["name"] not in merged]
         check_free_space(self.directory, max((chunks_bytes(chunks_dir / c["name"]) for c in pending), default=0))
         tmp, frames = self.directory / merge["tmp"], merge["frames"]
+        if not pending and not tmp.exists() and (self.directory / "buffer").is_dir():
+            os.rename(self.directory / "buffer", tmp)  # renamed, then interrupted before the manifest said so
         if merged and (tmp / "storage" / "storage_metadata.json").exists():
             buffer = _open_buffer(tmp, frames)  # resumed: the chunks merged so far are in place
         else:
@@ -290,12 +291,15 @@ class StageStore:
                                 "gone; the stage directory is corrupt (remove it and collect again)")
             shutil.rmtree(tmp, ignore_errors=True)
             buffer = TensorDictReplayBuffer(storage=LazyMemmapStorage(frames, scratch_dir=tmp / "storage"))
+        by_chunk: dict[str, list[list]] = {}
+        for piece in merge["pieces"]:
+            by_chunk.setdefault(piece[0], []).append(piece)
         for chunk in pending:
             path = chunks_dir / chunk["name"]
             if not path.is_dir():
                 raise DemoError(f"{self.directory}: chunk {chunk['name']} is neither merged nor on disk; the stage "
                                 "directory is corrupt (remove it and collect again)")
-            self._merge_chunk(buffer, path, chunk, [p for p in merge["pieces"] if p[0] == chunk["name"]])
+            self._merge_chunk(buffer, path, chunk, by_chunk[chunk["name"]])
             buffer.storage._len = frames  # `set` counts writes; every row has its place (sparse until written)
             buffer.dumps(tmp)
             merge = dict(merge, merged=[*merge["merged"], chunk["name"]])
