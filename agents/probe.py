@@ -110,8 +110,6 @@ def probe_layers(variant: str = "lite0") -> dict[str, int]:
     return {**{f"l{n}": int(n) for n in layers}, "head": head_layer(variant)}
 
 
-EFFICIENTNET_LAYERS = probe_layers("lite0")
-"""Lite0's probed maps: after 11, 13, 15, 16 blocks (112, 192, 192, 320 channels) and the 1x1 head conv (1280)"""
 POOLINGS = {"mean": (1, 1), "grid2": (2, 2)}
 EFFICIENTNET_VARIANTS = ("lite0",)
 """probed by default; Lite1 / Lite2 when their weight packages are installed and asked for (`variants`)"""
