@@ -106,6 +106,11 @@ class DecodingOptions:
     """where the policy takes stop but its goal detector puts the goal more than this many metres away,
     evaluation walks forward until the detector puts it within this, at most APPROACH_STEPS steps, then stops
     (needs --goal-cues; 0: never overrides; choose it on validation houses)"""
+    stop_walk: float = 0.0
+    """where the policy takes stop with the goal (its goal detector's sighting, placed on the agent's own depth
+    map) farther than this many metres, evaluation first walks there around obstacles on that map
+    (`agents.stop_walk`, at most WALK_STEPS actions), then stops (needs --goal-cues; 0: never overrides;
+    choose it on validation houses)"""
 
     def decoding_kwargs(self) -> dict:
         """The decoding fields by name (what `config.json` and `EvalResult` store), also on a configuration
@@ -120,7 +125,7 @@ class DecodingOptions:
     @property
     def uses_detector(self) -> bool:
         """Whether a stop rule reads the policy's goal detector (so the policy needs goal cues)."""
-        return self.stop_gate > 0 or self.stop_distance > 0 or self.stop_approach > 0
+        return self.stop_gate > 0 or self.stop_distance > 0 or self.stop_approach > 0 or self.stop_walk > 0
 
 
 @dataclass

@@ -153,6 +153,7 @@ class FrontierExplorer:
         self.outcome = "running"  # why the agent stopped: "goal", "no_frontier"
         self._last_gps: tuple[float, float] | None = None
         self._last_action: int | None = None
+        self._frame: tuple | None = None  # the last observed frame: cue, points, width, position, yaw, tilt
         self._last_sighting = -10 ** 9
         self._looking = 0
         self._target: tuple[float, float] | None = None  # the frontier cell chosen last step (episode frame)
@@ -161,6 +162,16 @@ class FrontierExplorer:
     def step(self, depth: np.ndarray, gps: Sequence[float], yaw: float, tilt: float,
              cue: GoalCue | None = None) -> int:
         """The action for this frame (one of the env's discrete actions)."""
+        self.observe(depth, gps, yaw, tilt, cue)
+        action = self._decide(float(gps[0]), float(gps[1]), yaw)
+        self.end_step(action)
+        return action
+
+    def observe(self, depth: np.ndarray, gps: Sequence[float], yaw: float, tilt: float,
+                cue: GoalCue | None = None) -> None:
+        """Fuse one frame into the map and the goal evidence without choosing an action (what `step` does
+        first; `agents.stop_walk` calls it on the frames of a learned policy). Call `end_step` with the action
+        executed after it, so that a refused forward move is seen at the next frame."""
         x, y = float(gps[0]), float(gps[1])
         if self._blocked(x, y):
             ahead = NAV.forward_step_m + NAV.robot_radius_m / 2
@@ -169,12 +180,35 @@ class FrontierExplorer:
         points = self.map.integrate(depth, (x, y), yaw, tilt)
         self.map.mark_free(x, y, NAV.robot_radius_m)
         self.path.append((x, y))
+        self._last_gps = (x, y)
+        self._frame = (cue, points, depth.shape[1], (x, y), yaw, tilt)
         if cue is not None:
             self._observe_goal(cue, points, depth.shape[1], (x, y), yaw, tilt)
-        action = self._decide(x, y, yaw)
-        self._last_gps, self._last_action = (x, y), action
+
+    def end_step(self, action: int) -> None:
+        """The action executed after the last `observe` (the agent's own or another's)."""
+        self._last_action = int(action)
         self.t += 1
-        return action
+
+    def sighting_spot(self) -> tuple[float, float] | None:
+        """Where the last observed frame's goal cue puts the goal on the floor plan (`_place_sighting`: the
+        named band's points near the detector's distance), whatever its p(visible); None without a cue."""
+        if self._frame is None or self._frame[0] is None:
+            return None
+        return self._place_sighting(*self._frame)
+
+    def walk_action(self, spot: tuple[float, float], within_m: float, x: float, y: float, yaw: float
+                    ) -> int | None:
+        """The next move on the path to the reachable cell within `within_m` of `spot` nearest by path
+        (obstacles grown by `inflate_m`, then `tight_inflate_m` if nothing is reachable), or None when no
+        such cell is reachable on the map."""
+        c = self.config
+        for inflate in dict.fromkeys((c.inflate_m, min(c.tight_inflate_m, c.inflate_m))):
+            plan = self._plan(x, y, inflate)
+            cells = self._cells_near(plan, spot, within_m)
+            if cells is not None:
+                return self._follow(plan, cells, x, y, yaw)
+        return None
 
     def _blocked(self, x: float, y: float) -> bool:
         return (self._last_action == MOVE_FORWARD and self._last_gps is not None

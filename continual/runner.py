@@ -134,7 +134,7 @@ class RunConfig(DecodingOptions, EvalOptions, BcOptions, TrainOptions, DataOptio
 
 
 TRACELESS_DEFAULTS = {"stop_threshold": 0.0, "stop_gate": 0.0, "stop_distance": 0.0, "stop_approach": 0.0,
-                      "demo_expert": "shortest", "length_buckets": 0}
+                      "stop_walk": 0.0, "demo_expert": "shortest", "length_buckets": 0}
 """options added after run folders existed: at these values `RunConfig.identity` leaves them out, so a folder
 written before the option resumes"""
 

@@ -82,6 +82,7 @@ def stage1_summary(evaluation: Mapping[str, Any], *, arch: str, setting: str, se
         "stop_gate": evaluation.get("stop_gate"),
         "stop_distance": evaluation.get("stop_distance", 0.0),
         "stop_approach": evaluation.get("stop_approach", 0.0),
+        "stop_walk": evaluation.get("stop_walk", 0.0),
         "eval_seconds": round(float(evaluation["seconds"]), 1), "eval_steps": evaluation["steps"],
     }
     if train is not None and "sr_ci95" in train and "train" in train:

@@ -103,7 +103,7 @@ def test_policy_options_fill_the_overrides_and_defaults_leave_the_paper_policy()
         "attention_dropout": 0.0}  # 0 is a choice, not the default (None)
     assert DecodingOptions().decoding_kwargs() == {"decoding": "greedy", "temperature": 1.0, "stop_threshold": 0.0,
                                                    "stop_gate": 0.0, "stop_distance": 0.0,
-                                                   "stop_approach": 0.0}
+                                                   "stop_approach": 0.0, "stop_walk": 0.0}
     args = tyro.cli(script_module("evaluate_policy").Args, args=["--decoding", "sample"])
     assert args.decoding_kwargs()["decoding"] == "sample"
 
@@ -118,6 +118,7 @@ def test_decoding_options_travel_as_one_object_from_any_configuration():
     assert options == DecodingOptions(decoding="sample", temperature=0.5, stop_approach=1.5)
     assert options.uses_detector and cfg.uses_detector
     assert not DecodingOptions(stop_threshold=0.5).uses_detector
+    assert DecodingOptions(stop_walk=0.8).uses_detector
     assert all(DecodingOptions(**{name: 0.3}).uses_detector for name in ("stop_gate", "stop_distance"))
 
 

@@ -182,13 +182,50 @@ def test_stop_approach_walks_forward_where_the_goal_detector_puts_the_goal_far(b
         evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
     with pytest.raises(EvaluationError, match="stop approach must be a number of metres >= 0"):
         evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_approach=-1.0)})
-    with pytest.raises(EvaluationError, match="choose one of stop distance and stop approach"):
+    with pytest.raises(EvaluationError, match="choose one of stop distance, stop approach and stop walk"):
         both = DecodingOptions(stop_approach=1.0, stop_distance=1.0)
         evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": both})
     with pytest.raises(TrainingError, match="needs a policy with goal cues"):
         check_training_options(RunConfig(stop_approach=1.5))
     assert "stop_approach" not in RunConfig().identity()
     assert RunConfig(stop_approach=1.5).identity()["stop_approach"] == 1.5
+
+
+def test_stop_walk_walks_to_the_goal_spot_on_the_agents_map_then_stops(backbones):
+    """The walk: a policy that wants to stop at once, its detector putting the goal 2 m away, walks on its own
+    map before it stops in some episodes (each record counts its `walk_steps`; every episode ends in a stop,
+    one step after its walk); with a reach farther than any spot of the tiny house it stops at once (off,
+    0, is the stop approach test's case). Negative, together with another stop rule, or on a policy without
+    goal cues is one line (also from a run config, before any work)."""
+    from agents.stop_walk import WALK_STEPS
+    from agents.training import TrainingError, check_training_options
+    from continual.runner import RunConfig
+
+    policy = cue_policy(stop_bias=30.0)
+    kwargs = dict(split="hm3d", preset="tiny", categories=["bed"], max_steps=WALK_STEPS + 5,
+                  episodes_limit=2, image_size=IMAGE, progress=False, batch_envs=2,
+                  decoding_options=DecodingOptions(stop_walk=0.8))
+    detector = policy.encoder.goal_detector
+    with torch.no_grad():
+        detector.distance_weight.zero_()
+        detector.distance_bias.fill_(2.0)
+    far = evaluate_policy(policy, backbones, **kwargs)
+    assert all(e.called_stop and e.steps == e.walk_steps + 1 for e in far.episodes)
+    assert any(e.walk_steps > 0 and e.path_length > 0 for e in far.episodes)
+    assert far.stop_walk == 0.8 and "walks there on the agent's map first" in format_table(far)
+    near = evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_walk=6.0)})
+    assert all(e.called_stop and e.steps == 1 and e.walk_steps == 0 for e in near.episodes)
+    with pytest.raises(EvaluationError, match="needs a policy with goal cues"):
+        evaluate_policy(walking_policy("rnn"), backbones, **kwargs)
+    with pytest.raises(EvaluationError, match="stop walk must be a number of metres >= 0"):
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": DecodingOptions(stop_walk=-1.0)})
+    with pytest.raises(EvaluationError, match="choose one of stop distance, stop approach and stop walk"):
+        both = DecodingOptions(stop_walk=0.8, stop_approach=1.0)
+        evaluate_policy(policy, backbones, **{**kwargs, "decoding_options": both})
+    with pytest.raises(TrainingError, match="needs a policy with goal cues"):
+        check_training_options(RunConfig(stop_walk=0.8))
+    assert "stop_walk" not in RunConfig().identity()
+    assert RunConfig(stop_walk=0.8).identity()["stop_walk"] == 0.8
 
 
 def test_an_approach_once_started_walks_until_the_goal_is_near_or_the_steps_are_spent():

@@ -77,6 +77,11 @@ def evaluate_policy(
             detector puts the goal farther than this, walk forward (whatever the policy says) until the
             detector puts it within this or `rollout.APPROACH_STEPS` steps are spent, then stop; each record
             counts its `approach_steps`. 0 (the default) never overrides; not together with `stop_distance`.
+        stop_walk: metres > 0, policies with goal cues only: where the policy takes `stop` with the goal
+            detector's sighting (placed on the agent's own depth map) farther than this, walk to a reachable
+            cell within this of it on that map, around obstacles (`agents.stop_walk`), then stop; each record
+            counts its `walk_steps`. 0 (the default) never overrides; not together with `stop_distance` or
+            `stop_approach`.
     """
     from cnav_sapien.presets import get_preset
 

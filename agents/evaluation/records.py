@@ -43,6 +43,8 @@ class EpisodeRecord:
     """likewise its estimated distance to the goal (metres, clipped to 10)"""
     approach_steps: int = 0
     """forward steps of the approach that replaced the policy's stop (evaluation's `stop_approach`; 0: none)"""
+    walk_steps: int = 0
+    """actions of the walk on the agent's map that replaced the policy's stop (evaluation's `stop_walk`; 0: none)"""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -82,6 +84,7 @@ class EvalResult:
     stop_gate: float = 0.0
     stop_distance: float = 0.0
     stop_approach: float = 0.0
+    stop_walk: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)
     """where the evaluation's time went: worker-seconds per phase (`rollout.TIMING_PHASES`, "other" (Python
     between them), "total") and "steps"; empty in results written before it was recorded"""
@@ -166,6 +169,8 @@ def format_table(result: EvalResult) -> str:
                 if result.stop_distance > 0 else "")
              + (f", a stop with the goal beyond {result.stop_approach:g} m walks forward first"
                 if result.stop_approach > 0 else "")
+             + (f", a stop with the goal beyond {result.stop_walk:g} m walks there on the agent's map first"
+                if result.stop_walk > 0 else "")
              + ")",
              f"{'category':<18}{'episodes':>9}{'SR':>8}{'SPL':>8}{'SoftSPL':>9}"]
     for category, m in result.per_category.items():

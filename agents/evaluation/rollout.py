@@ -58,8 +58,8 @@ def policy_name(policy: RolloutPolicy) -> str:
 
 def check_decoding(options: DecodingOptions) -> None:
     """One-line refusal of an unknown decoding, a temperature that is not a positive finite number, a stop
-    threshold or stop gate outside [0, 1), a stop distance or approach distance that is not a finite number
-    >= 0, or both of them (a stop the distance gate refuses never reaches the approach)."""
+    threshold or stop gate outside [0, 1), a stop distance, approach or walk distance that is not a finite
+    number >= 0, or more than one of them (each decides what a stop with the goal out of reach does)."""
     o = options
     if o.decoding not in DECODINGS:
         raise EvaluationError(f"decoding must be one of {', '.join(DECODINGS)}, got {o.decoding!r}")
@@ -73,9 +73,11 @@ def check_decoding(options: DecodingOptions) -> None:
         raise EvaluationError(f"stop distance must be a number of metres >= 0, got {o.stop_distance}")
     if not (math.isfinite(float(o.stop_approach)) and float(o.stop_approach) >= 0):
         raise EvaluationError(f"stop approach must be a number of metres >= 0, got {o.stop_approach}")
-    if float(o.stop_distance) > 0 and float(o.stop_approach) > 0:
-        raise EvaluationError("choose one of stop distance and stop approach (a stop the distance refuses is "
-                              "never approached)")
+    if not (math.isfinite(float(o.stop_walk)) and float(o.stop_walk) >= 0):
+        raise EvaluationError(f"stop walk must be a number of metres >= 0, got {o.stop_walk}")
+    if sum(float(v) > 0 for v in (o.stop_distance, o.stop_approach, o.stop_walk)) > 1:
+        raise EvaluationError("choose one of stop distance, stop approach and stop walk (each decides what a "
+                              "stop with the goal out of reach does)")
 
 
 def check_stop_gate(policy: RolloutPolicy, options: DecodingOptions) -> None:
@@ -242,15 +244,52 @@ class EpisodeRunner:
             else:
                 actions[k] = STOP
 
-    def _goal_answer(self, last: TensorDict) -> tuple[list[float], list[float]] | None:
-        """The detector's p(visible) and distance (metres) for each row's goal, or None without a detector."""
+    def _goal_cues(self, last: TensorDict) -> torch.Tensor | None:
+        """The detector's cue vector [n, 2 + bands] for each row's goal (p(visible), distance / DISTANCE_SCALE,
+        p(band)...), or None without a detector."""
         if self.detector is None:
+            return None
+        with torch.inference_mode():
+            return self.detector.cue_vector(last["rgb_feat"], last["depth_feat"], last["objectgoal"]).float().cpu()
+
+    @staticmethod
+    def _goal_answer(cues: torch.Tensor | None) -> tuple[list[float], list[float]] | None:
+        """p(visible) and distance (metres) for each row's goal from `_goal_cues`, or None without a detector."""
+        if cues is None:
             return None
         from agents.goal_cues import DISTANCE_SCALE
 
-        with torch.inference_mode():
-            cues = self.detector.cue_vector(last["rgb_feat"], last["depth_feat"], last["objectgoal"]).float().cpu()
         return cues[:, 0].tolist(), (cues[:, 1] * DISTANCE_SCALE).tolist()
+
+    def _observe_walk(self, walkers: list | None, obs: list[dict], rows: list[int], cues: torch.Tensor | None
+                      ) -> None:
+        """`stop_walk`: fuse each playing row's frame and goal cue into its walker's map."""
+        if walkers is None:
+            return
+        from agents.frontier import GoalCue
+        from agents.goal_cues import DISTANCE_SCALE
+
+        for k in rows:
+            o = obs[k]
+            cue = None if cues is None else GoalCue(float(cues[k, 0]), float(cues[k, 1] * DISTANCE_SCALE),
+                                                    cues[k, 2:].tolist())
+            walkers[k].observe(o["depth"][0].numpy(), o["gps"].reshape(-1)[:2].tolist(),
+                               float(o["compass"].reshape(-1)[0]), float(o["tilt"].reshape(-1)[0]), cue)
+
+    @staticmethod
+    def _walk(actions: list[int], walkers: list | None, obs: list[dict], rows: list[int]) -> None:
+        """`stop_walk`, in place: a row under way on its walk takes the walk's action; a row whose decoded
+        action is stop starts one (`agents.stop_walk.StopWalker.on_stop`), which says stop where the goal
+        spot is already within reach."""
+        if walkers is None:
+            return
+        for k in rows:
+            x, y = obs[k]["gps"].reshape(-1)[:2].tolist()
+            yaw = float(obs[k]["compass"].reshape(-1)[0])
+            if walkers[k].walking:
+                actions[k] = walkers[k].next_action(x, y, yaw)
+            elif actions[k] == STOP:
+                actions[k] = walkers[k].on_stop(x, y, yaw)
 
     def _record_step(self, steps: list[dict], last: TensorDict, k: int, obs: dict, t: int, policy_action: int,
                      seed: int) -> int:
@@ -289,6 +328,11 @@ class EpisodeRunner:
         stop_probs = [0.0] * n
         goal_seen: list[tuple[float, float] | None] = [None] * n
         approached = [0] * n
+        walkers = None
+        if self.decoding.stop_walk > 0:
+            from agents.stop_walk import StopWalker
+
+            walkers = [StopWalker(float(self.decoding.stop_walk)) for _ in range(n)]
         infos: list[dict | None] = [None] * n
         poses = [[env.unwrapped.agent_pose[:2]] for env in envs]
         frames = [[video_frame(o["rgb"][0].numpy(), o["depth"][0].numpy())] for o in obs] if self.video_dir else None
@@ -303,9 +347,12 @@ class EpisodeRunner:
             if logits.shape != (n, NUM_ACTIONS):
                 raise EvaluationError(f"policy.act returned logits of shape {tuple(logits.shape)}, "
                                       f"expected {(n, NUM_ACTIONS)}")
-            answer = self._goal_answer(last)
+            cues = self._goal_cues(last)
+            answer = self._goal_answer(cues)
             actions, p_stop = self._choose(logits, generators, answer)
             self._approach(actions, answer, rows, approached)
+            self._observe_walk(walkers, obs, rows, cues)
+            self._walk(actions, walkers, obs, rows)
             self.timing["policy"] += time.perf_counter() - t0
             if recorded is not None:
                 for k in rows:
@@ -313,6 +360,8 @@ class EpisodeRunner:
             for k in rows:
                 t0 = time.perf_counter()
                 obs[k], _, terminated, truncated, info = envs[k].step(int(actions[k]))
+                if walkers is not None:
+                    walkers[k].end_step(int(actions[k]))
                 self.timing["env_step"] += time.perf_counter() - t0
                 steps[k] += 1
                 stop_probs[k] = p_stop[k]
@@ -337,7 +386,7 @@ class EpisodeRunner:
                 called_stop=bool(info["called_stop"][0]), stop_prob=stop_probs[k],
                 goal_visible=None if goal_seen[k] is None else goal_seen[k][0],
                 goal_distance=None if goal_seen[k] is None else goal_seen[k][1],
-                approach_steps=approached[k])
+                approach_steps=approached[k], walk_steps=0 if walkers is None else walkers[k].steps)
             records.append(record)
             if recorded is not None:
                 self.trajectories.append(stack_steps(recorded[k]))
