@@ -240,13 +240,11 @@ class FrontierPolicy(BaselinePolicy):
     def _cues(self, step_obs: Mapping[str, torch.Tensor]) -> list[GoalCue] | None:
         if self.detector is None:
             return None
-        from .goal_cues import DISTANCE_SCALE
-
         rgb, depth = step_obs["rgb_feat"].float(), step_obs["depth_feat"].float()
         with torch.inference_mode():
             v = self.detector.cue_vector(torch.cat([rgb, depth], dim=-1), torch.zeros(len(rgb), 0),
                                          step_obs["objectgoal"].reshape(-1)).cpu().numpy()
-        return [GoalCue(float(r[0]), float(r[1] * DISTANCE_SCALE), r[2:].tolist()) for r in v]
+        return [GoalCue.from_cue_vector(r) for r in v]
 
     def act(self, step_obs: Mapping[str, torch.Tensor], state: _FrontierState) -> tuple[torch.Tensor, _FrontierState]:
         depth = step_obs["depth"].detach().float().cpu().numpy()

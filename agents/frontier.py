@@ -125,6 +125,14 @@ class GoalCue:
     distance_m: float
     bands: Sequence[float]
 
+    @classmethod
+    def from_cue_vector(cls, row) -> GoalCue:
+        """One row (a tensor or an array) of `GoalDetector.cue_vector`: p(visible), distance / DISTANCE_SCALE,
+        p(band)...; the distance scaled in the row's own precision."""
+        from .goal_cues import DISTANCE_SCALE
+
+        return cls(float(row[0]), float(row[1] * DISTANCE_SCALE), [float(v) for v in row[2:]])
+
 
 @dataclass
 class _Plan:

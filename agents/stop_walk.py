@@ -34,6 +34,8 @@ from cnav_sapien.constants import STOP
 
 from .frontier import FrontierConfig, FrontierExplorer, GoalCue
 
+WALK_EXPLORER = FrontierConfig(scan_turns=0)
+"""the map and planner's constants: the frontier agent's, without its look around (the policy moves)"""
 WALK_STEPS = 40
 """actions of one walk at most: about 5 m of moves with the turns between them, beyond the 1-3 m short of the
 goal of the false stops it is for; a walk that cannot arrive (a misplaced sighting) costs these at most"""
@@ -47,11 +49,11 @@ class StopWalker:
         >>> walker = StopWalker(reach_m=0.8)
         >>> depth = np.full((128, 128, 1), 3.0, dtype=np.float32)     # a wall 3 m ahead
         >>> walker.observe(depth, gps=(0.0, 0.0), yaw=0.0, tilt=0.0, cue=GoalCue(0.9, 3.0, [0.0, 1.0, 0.0]))
-        >>> walker.on_stop(0.0, 0.0, 0.0) != STOP                     # the goal 3 m ahead: walk first
+        >>> walker.on_stop() != STOP                                  # the goal 3 m ahead: walk first
         True
     """
 
-    def __init__(self, reach_m: float, config: FrontierConfig = FrontierConfig(scan_turns=0)):
+    def __init__(self, reach_m: float, config: FrontierConfig = WALK_EXPLORER):
         if not (math.isfinite(reach_m) and reach_m > 0):
             raise ValueError(f"reach_m must be a number of metres > 0, got {reach_m}")
         self.reach_m = float(reach_m)
@@ -59,6 +61,7 @@ class StopWalker:
         self.spot: tuple[float, float] | None = None  # the goal spot of the walk under way
         self.steps = 0  # actions walked
         self.done = False  # the walk ended (in a stop)
+        self._pose: tuple[float, float, float] | None = None  # x, y, yaw of the last observed frame
 
     @property
     def walking(self) -> bool:
@@ -68,24 +71,28 @@ class StopWalker:
                 ) -> None:
         """Fuse this frame (and its goal cue) into the map."""
         self.explorer.observe(depth, gps, yaw, tilt, cue)
+        self._pose = (float(gps[0]), float(gps[1]), float(yaw))
 
     def end_step(self, action: int) -> None:
         """The action the env executes after this frame."""
         self.explorer.end_step(action)
 
-    def on_stop(self, x: float, y: float, yaw: float) -> int:
-        """The policy takes stop here: STOP where the goal spot is within reach (or none is placed), else the
-        first action of the walk."""
+    def on_stop(self) -> int:
+        """The policy takes stop at the last observed frame: STOP where the goal spot is within reach (or none
+        is placed), else the first action of the walk."""
+        assert self._pose is not None, "on_stop needs an observed frame (observe first)"
+        x, y, _ = self._pose
         spot = self.explorer.sighting_spot()
         if spot is None or math.hypot(spot[0] - x, spot[1] - y) <= self.reach_m:
             return STOP
         self.spot = spot
-        return self.next_action(x, y, yaw)
+        return self.next_action()
 
-    def next_action(self, x: float, y: float, yaw: float) -> int:
-        """The walk's action at this frame; STOP (and the walk over) at the spot, when it is out of reach on the
-        map, or after WALK_STEPS actions."""
-        assert self.spot is not None, "next_action needs a walk under way (on_stop starts one)"
+    def next_action(self) -> int:
+        """The walk's action at the last observed frame; STOP (and the walk over) at the spot, when it is out
+        of reach on the map, or after WALK_STEPS actions."""
+        assert self.spot is not None and self._pose is not None, "next_action needs a walk under way (on_stop)"
+        x, y, yaw = self._pose
         action = None
         if self.steps < WALK_STEPS and math.hypot(self.spot[0] - x, self.spot[1] - y) > self.reach_m:
             action = self.explorer.walk_action(self.spot, self.reach_m, x, y, yaw)

@@ -267,29 +267,25 @@ class EpisodeRunner:
         if walkers is None:
             return
         from agents.frontier import GoalCue
-        from agents.goal_cues import DISTANCE_SCALE
 
         for k in rows:
             o = obs[k]
-            cue = None if cues is None else GoalCue(float(cues[k, 0]), float(cues[k, 1] * DISTANCE_SCALE),
-                                                    cues[k, 2:].tolist())
+            cue = None if cues is None else GoalCue.from_cue_vector(cues[k])
             walkers[k].observe(o["depth"][0].numpy(), o["gps"].reshape(-1)[:2].tolist(),
                                float(o["compass"].reshape(-1)[0]), float(o["tilt"].reshape(-1)[0]), cue)
 
     @staticmethod
-    def _walk(actions: list[int], walkers: list | None, obs: list[dict], rows: list[int]) -> None:
-        """`stop_walk`, in place: a row under way on its walk takes the walk's action; a row whose decoded
-        action is stop starts one (`agents.stop_walk.StopWalker.on_stop`), which says stop where the goal
-        spot is already within reach."""
+    def _walk(actions: list[int], walkers: list | None, rows: list[int]) -> None:
+        """`stop_walk`, in place (after `_observe_walk` of this frame): a row under way on its walk takes the
+        walk's action; a row whose decoded action is stop starts one (`agents.stop_walk.StopWalker.on_stop`),
+        which says stop where the goal spot is already within reach."""
         if walkers is None:
             return
         for k in rows:
-            x, y = obs[k]["gps"].reshape(-1)[:2].tolist()
-            yaw = float(obs[k]["compass"].reshape(-1)[0])
             if walkers[k].walking:
-                actions[k] = walkers[k].next_action(x, y, yaw)
+                actions[k] = walkers[k].next_action()
             elif actions[k] == STOP:
-                actions[k] = walkers[k].on_stop(x, y, yaw)
+                actions[k] = walkers[k].on_stop()
 
     def _record_step(self, steps: list[dict], last: TensorDict, k: int, obs: dict, t: int, policy_action: int,
                      seed: int) -> int:
@@ -352,7 +348,7 @@ class EpisodeRunner:
             actions, p_stop = self._choose(logits, generators, answer)
             self._approach(actions, answer, rows, approached)
             self._observe_walk(walkers, obs, rows, cues)
-            self._walk(actions, walkers, obs, rows)
+            self._walk(actions, walkers, rows)
             self.timing["policy"] += time.perf_counter() - t0
             if recorded is not None:
                 for k in rows:

@@ -1,5 +1,5 @@
 #!/bin/bash
-# Journal section 21: each stop-walk evaluation of runs/walk/ as a record under benchmarks/stage1/ (draw 0)
+# Journal section 21 (walk_val.sh and walk_eval.sh beside it made the evaluations): each stop-walk evaluation of runs/walk/ as a record under benchmarks/stage1/ (draw 0)
 # or benchmarks/stage1_draws/ (draws 1-3).
 set -eu
 cd /work/main
@@ -15,6 +15,5 @@ for f in runs/walk/*.json; do
   cmd="python scripts/evaluate_policy.py --checkpoint $orig/policy.pt --backbones assets/backbones_efficientnet --split hm3d --preset small_x3 --stages 1 --house-range $range --decoding sample --stop-gate 0.3 --stop-threshold 0.3 --stop-walk 0.8 --workers 2 --seed $d --out $f (the committed checkpoint of $orig; journal 2026-12-18-efficientnet-stage1.md section 21)"
   .venv/bin/python scripts/record_stage1.py --evaluation $f --arch bev --setting "$setting" --seed $s \
     --house-range $range --command "$cmd" --out $out --train-summary $orig/summary.json > /dev/null
-  cp runs/walk/*.sh $out/ 2>/dev/null || true
   echo "$out"
 done
