@@ -38,7 +38,7 @@ Examples:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -210,13 +210,21 @@ class FrontierExplorer:
         """The next move on the path to the reachable cell within `within_m` of `spot` nearest by path
         (obstacles grown by `inflate_m`, then `tight_inflate_m` if nothing is reachable), or None when no
         such cell is reachable on the map."""
+        found = self._reachable(x, y, lambda plan: self._cells_near(plan, spot, within_m))
+        return None if found is None else self._follow(*found, x, y, yaw)
+
+    def _reachable(self, x: float, y: float, choose: Callable[[_Plan], tuple[int, int] | None],
+                   plan: _Plan | None = None) -> tuple[_Plan, tuple[int, int]] | None:
+        """(plan, target) at the first inflation where `choose(plan)` finds a target: `inflate_m`, then
+        `tight_inflate_m` (a doorway narrowed by a few noisy cells, or a refused move, can close the map at full
+        inflation); None when neither does. `plan`: the full-inflation plan when the caller made it already."""
         c = self.config
-        for inflate in dict.fromkeys((c.inflate_m, min(c.tight_inflate_m, c.inflate_m))):
-            plan = self._plan(x, y, inflate)
-            cells = self._cells_near(plan, spot, within_m)
-            if cells is not None:
-                return self._follow(plan, cells, x, y, yaw)
-        return None
+        plan = self._plan(x, y) if plan is None else plan
+        target = choose(plan)
+        if target is None and c.tight_inflate_m < c.inflate_m:
+            plan = self._plan(x, y, c.tight_inflate_m)
+            target = choose(plan)
+        return None if target is None else (plan, target)
 
     def _blocked(self, x: float, y: float) -> bool:
         return (self._last_action == MOVE_FORWARD and self._last_gps is not None
@@ -273,15 +281,11 @@ class FrontierExplorer:
             if action is not None:
                 return action
         self._looking = 0
-        target = self._frontier_target(plan, x, y)
-        if target is None and c.tight_inflate_m < c.inflate_m:
-            # a doorway narrowed by a few noisy cells (or a refused move) can close the map at full inflation
-            plan = self._plan(x, y, c.tight_inflate_m)
-            target = self._frontier_target(plan, x, y)
-        if target is None:
+        found = self._reachable(x, y, lambda p: self._frontier_target(p, x, y), plan)
+        if found is None:
             self.outcome = "no_frontier"
             return STOP
-        return self._follow(plan, target, x, y, yaw)
+        return self._follow(*found, x, y, yaw)
 
     def _goal_spot(self) -> tuple[float, float] | None:
         best = np.unravel_index(int(np.argmax(self.evidence)), self.evidence.shape)
