@@ -18,7 +18,6 @@ from cnav_sapien.expert import EXPERTS
 from cnav_sapien.fileio import directory_lock
 from cnav_sapien.presets import get_preset
 
-from .config import PolicyOptions
 from .evaluation.rollout import check_decoding
 from .hyperparams import PAPER, training_schedule
 from .policy import PolicyConfig
@@ -59,14 +58,6 @@ def stage_data_config(cfg, arch: str | None = None) -> StageDataConfig:
                            demo_expert=cfg.demo_expert, library=cfg.library, backbones=cfg.backbones,
                            random_start=getattr(cfg, "random_start", 0.0), length_buckets=cfg.length_buckets,
                            lr=cfg.lr)
-
-
-def policy_overrides(*, feature_dropout: float = 0.0, progress_loss: float = 0.0, goal_cues: bool = False,
-                     attention_dropout: float | None = None) -> dict:
-    """The `PolicyConfig` fields the scripts' options change, only where they differ from the defaults
-    (`agents.config.PolicyOptions`)."""
-    return PolicyOptions(feature_dropout=feature_dropout, progress_loss=progress_loss, goal_cues=goal_cues,
-                         attention_dropout=attention_dropout).policy_overrides()
 
 
 def resolve_demo_noise(noise: float | None, preset) -> float:

@@ -184,12 +184,14 @@ def test_load_goal_cues_from_a_backbones_folder(tmp_path):
 
 
 def test_runs_ask_for_the_detector_before_any_work(tmp_path):
+    from agents.config import PolicyOptions
     from agents.single_stage import SingleStageConfig
-    from agents.training import goal_detector_for, policy_overrides
+    from agents.training import goal_detector_for
 
-    assert policy_overrides() == {} and policy_overrides(goal_cues=True) == {"goal_cues": True}
+    overrides = PolicyOptions(goal_cues=True).policy_overrides()
+    assert overrides == {"goal_cues": True}
     save_backbones(tmp_path, small_backbones(SMALL))
-    cfg = SingleStageConfig(arch="rnn", backbones=str(tmp_path), policy_overrides=policy_overrides(goal_cues=True))
+    cfg = SingleStageConfig(arch="rnn", backbones=str(tmp_path), policy_overrides=overrides)
     with pytest.raises(BackboneError, match="no goal detector"):
         goal_detector_for(cfg)
     assert goal_detector_for(SingleStageConfig(arch="rnn", backbones=str(tmp_path))) is None
