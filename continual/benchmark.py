@@ -79,8 +79,13 @@ def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
     return method.strip(), tuple(a.strip() for a in ablations.split(",") if a.strip())
 
 
-def _share_first_stages(configs: list[RunConfig]) -> list[list[RunConfig]]:
-    """Two waves: the first config of each (arch, seed) trains everything; the others adopt its stage 1."""
+def _share_first_stages(configs: list[RunConfig], committed: Mapping[str, Path] | None = None
+                        ) -> list[list[RunConfig]]:
+    """Two waves: the first config of each (arch, seed) trains everything; the others adopt its stage 1.
+    A source in `committed` ({run name: committed folder}, `committed_runs`) is not run again: its committed
+    folder is the others' stage-1 source (with a `first_stage_policy`, which holds the weights the commit left
+    out)."""
+    committed = committed or {}
     sources: dict[tuple[str, int], RunConfig] = {}
     adopters = []
     for cfg in configs:
@@ -88,8 +93,23 @@ def _share_first_stages(configs: list[RunConfig]) -> list[list[RunConfig]]:
         if key not in sources:
             sources[key] = cfg
         else:
-            adopters.append(replace(cfg, first_stage_from=str(Path(cfg.out) / sources[key].name())))
-    return [list(sources.values()), adopters]
+            source = sources[key].name()
+            folder = committed.get(source, Path(cfg.out) / source)
+            adopters.append(replace(cfg, first_stage_from=str(folder)))
+    return [[c for c in sources.values() if c.name() not in committed], adopters]
+
+
+def committed_runs(configs: list[RunConfig], folder: str | Path) -> dict[str, Path]:
+    """{run name: its folder} of the configs already committed in `folder` (`scripts/commit_run.py`: a
+    results.json under the run's name), so that a grid resumed on another machine, whose runs/ is gone, skips
+    them. A committed run of another configuration under the same name raises `RunError` (one line)."""
+    found = {}
+    for cfg in configs:
+        run_dir = Path(folder) / cfg.name()
+        if (run_dir / "results.json").is_file():
+            prepare_run_dir(replace(cfg, out=str(folder)), create=False)  # refuses another configuration
+            found[cfg.name()] = run_dir
+    return found
 
 
 def run_finished(cfg: RunConfig) -> bool:
@@ -253,7 +273,8 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                   base: RunConfig | None = None, share_first_stage: bool = False, ray: bool = False,
                   ray_address: str | None = None, ray_cpus: int | None = None,
                   cpus_per_run: float | None = None, max_minutes: float | None = None,
-                  first_stage_policy: str | None = None, first_stage_from: str | None = None) -> Path:
+                  first_stage_policy: str | None = None, first_stage_from: str | None = None,
+                  committed: str | Path | None = None) -> Path:
     """Runs every (arch, method, seed) and writes `<out>/benchmark__<split>__<preset>/` (benchmark.md/.csv,
     comparison.md, sr_spl.png). A method entry is a registered name (`continual.strategies.register_strategy`,
     or an installed entry point) or "package.module:Class", and may carry cnav ablations (`"cnav:no_kd"`, see
@@ -269,7 +290,10 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     `ray` (or a `ray_address`): the runs are Ray tasks (`run_on_ray`; `ray_cpus` CPUs for a local Ray,
     `cpus_per_run` per task); failed runs raise `GridFailures` after the table of the others is written.
     `max_minutes`: refuse (`GridError`, before anything runs) a grid whose `estimate_minutes` is longer or
-    unknown (None: no limit)."""
+    unknown (None: no limit).
+    `committed`: a folder of committed runs (`benchmarks/hm3d-small`, `committed_runs`); the grid's runs found
+    there are skipped and tabulated from there (with `share_first_stage`, a committed source serves its arch and
+    seed's other methods), so one grid command resumes from what is committed."""
     from .report import write_comparison_report
     from .strategies import worker_import_paths
 
@@ -287,14 +311,22 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
                            first_stage_policy=first_stage_policy, first_stage_from=first_stage_from)
     for cfg in configs:  # every entry is valid: now refuse a folder of another configuration before anything runs
         prepare_run_dir(cfg, create=False)
+    done = committed_runs(configs, committed) if committed is not None else {}
+    for name, folder in done.items():
+        print(f"skip {name}: committed in {folder.parent}")
+    to_run = [c for c in configs if c.name() not in done]
     if max_minutes is not None:
-        minutes = estimate_minutes(configs, 1 if use_ray else workers)
-        todo = sum(not run_finished(c) for c in configs)
+        minutes = estimate_minutes(to_run, 1 if use_ray else workers)
+        todo = sum(not run_finished(c) for c in to_run)
         print(f"grid: {len(configs)} runs ({todo} to do), estimated {format_minutes(minutes)} on a 2-core machine")
         if minutes is None or minutes > max_minutes:
             raise GridError(f"the grid's {todo} runs to do take {format_minutes(minutes)} (over {max_minutes:.0f} "
                             "min); pass --yes to run it, or name fewer --archs / --methods / --seeds")
-    waves = _share_first_stages(configs) if share_first_stage else [configs[:1], configs[1:]]
+    if share_first_stage:
+        waves = _share_first_stages(configs, done)
+        waves[1] = [c for c in waves[1] if c.name() not in done]
+    else:
+        waves = [to_run[:1], to_run[1:]]
     failures: dict[str, str] = {}
     if use_ray:
         failures = run_on_ray([cfg for wave in waves for cfg in wave], address=ray_address, num_cpus=ray_cpus,
@@ -308,7 +340,8 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
             else:
                 with mp.get_context("spawn").Pool(workers) as pool:
                     pool.map(partial(_run_one, strategies=strategies), wave)
-    run_dirs = [Path(c.out) / c.name() for c in configs if c.name() not in failures]  # rows in the grid's order
+    run_dirs = [done.get(c.name(), Path(c.out) / c.name()) for c in configs
+                if c.name() not in failures]  # rows in the grid's order
     out_dir = Path(out) / f"benchmark__{split}__{preset}"
     if run_dirs:
         write_comparison_report(run_dirs, out_dir)

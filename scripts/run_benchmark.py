@@ -54,6 +54,10 @@ class Grid:
     """a finished run folder every run adopts stage 1 from (run_stages.py's --first-stage-from); {seed} and
     {arch} are filled in per run; with --first-stage-policy a committed run of another method serves, e.g.
     benchmarks/hm3d-small/bev__replay__hm3d__small__{seed}__s1policy: the checkpoint is not evaluated again"""
+    committed: str | None = None
+    """a folder of committed runs (scripts/commit_run.py), e.g. benchmarks/hm3d-small: the grid's runs found
+    there are skipped and tabulated from there (with --share-first-stage a committed run is its seed's stage-1
+    source), so the same grid command resumes from what is committed on a machine whose runs/ is gone"""
     ray: bool = False
     """run the grid as Ray tasks on a local Ray started on this machine (needs pip install 'cnav-sapien[ray]')"""
     ray_address: str | None = None
@@ -82,7 +86,8 @@ def main(opts: Options) -> None:
                                 share_first_stage=opts.share_first_stage, ray=opts.ray,
                                 ray_address=opts.ray_address, ray_cpus=opts.ray_cpus,
                                 cpus_per_run=opts.cpus_per_run, max_minutes=None if opts.yes else opts.max_minutes,
-                                first_stage_policy=opts.first_stage_policy, first_stage_from=opts.first_stage_from)
+                                first_stage_policy=opts.first_stage_policy, first_stage_from=opts.first_stage_from,
+                                committed=opts.committed)
     except GridFailures as e:
         if e.out_dir is not None:
             print((e.out_dir / "benchmark.md").read_text())

@@ -255,6 +255,40 @@ def test_benchmark_grid_over_a_finished_run_resumes_and_tabulates(finished_run):
     assert f"{results['avg']['sr']:.1f}" in row and (out_dir / "benchmark.csv").exists()
 
 
+def test_benchmark_grid_skips_committed_runs_and_tabulates_them_from_there(finished_run, tmp_path):
+    """`committed`: a grid on a machine whose runs/ is gone skips the runs committed by scripts/commit_run.py
+    (nothing is run or written in out) and tabulates them from the committed folder; a committed folder of
+    another configuration under the run's name is one line before anything runs."""
+    from dataclasses import replace
+
+    from continual.benchmark import run_benchmark
+    from continual.benchmark_commit import commit_run
+
+    cfg, _, results = finished_run
+    dest = commit_run(Path(cfg.out) / cfg.name(), tmp_path / "benchmarks", command="python scripts/run_stages.py")
+    empty = tmp_path / "fresh_runs"
+    base = replace(cfg, ablations=(), out=str(empty))
+    out_dir = run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=str(empty),
+                            base=base, committed=dest.parent)
+    assert sorted(p.name for p in empty.iterdir()) == [out_dir.name]  # only the table: no run folder
+    row = next(line for line in (out_dir / "benchmark.md").read_text().splitlines() if line.startswith("| C-Nav |"))
+    assert f"{results['avg']['sr']:.1f}" in row
+    with pytest.raises(RunError, match="belongs to another configuration"):
+        run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=str(empty),
+                      base=replace(base, eval_max_steps=30), committed=dest.parent)
+
+
+def test_a_committed_first_stage_source_serves_its_seed_and_is_not_run_again(tmp_path):
+    from continual.benchmark import _share_first_stages
+
+    configs = [_cfg(tmp_path, arch="bev", method=m, seed=s) for m in ("finetune", "replay", "cnav") for s in (0, 1)]
+    committed = {"bev__finetune__hm3d__tiny__0": tmp_path / "benchmarks" / "bev__finetune__hm3d__tiny__0"}
+    sources, adopters = _share_first_stages(configs, committed)
+    assert [(c.method, c.seed) for c in sources] == [("finetune", 1)]
+    assert {c.seed: c.first_stage_from for c in adopters} == {
+        0: str(committed["bev__finetune__hm3d__tiny__0"]), 1: str(tmp_path / "runs" / "bev__finetune__hm3d__tiny__1")}
+
+
 def test_a_run_adopts_the_first_stage_of_another_method(finished_run, tmp_path):
     """`first_stage_from`: stage 1 is taken (policy, result) from a finished run of another method and only the
     strategy's after_stage runs; a source of another configuration is refused in one line."""
