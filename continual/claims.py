@@ -21,6 +21,11 @@ is the part that decides it: the failing one, else the undecided one, else the w
 lower bound). The paper's values are the HM3D tables of C-NAV (NeurIPS 2025): `PAPER_HM3D_AVG_SR` per arch;
 claims 1 and 2 use its old-category SR table, which names no arch.
 
+Each difference is taken on the training seeds both methods have (`continual.intervals.shared_seeds`; its
+`seeds` in the JSON, and `ours` names them when a seed of one method is left out), and only between runs with
+the same number of stages (else the part is unmeasured). The two one-sided parts of "≈" each need their 95 %
+interval above 0, i.e. a 2.5 % level per side: stricter than the usual 90 % intervals of an equivalence test.
+
 Examples:
     >>> from continual.claims import evaluate_claims
     >>> [(c.number, c.verdict) for c in evaluate_claims([], "bev")]
@@ -45,7 +50,16 @@ from continual.intervals import (
     format_pm,
     stage_statistic,
 )
-from continual.quality_bars import FORGET_FRACTION, Bar, avg_sr_bar, forgets_bar, old_sr_bar, runs_by_entry
+from continual.quality_bars import (
+    FORGET_FRACTION,
+    Bar,
+    avg_sr_bar,
+    forgets_bar,
+    old_sr_bar,
+    paired_difference,
+    runs_by_entry,
+    stage_counts_differ,
+)
 from continual.results import RunResults
 
 EQUIVALENCE_POINTS = 5.0
@@ -90,7 +104,8 @@ class Part:
     def to_json(self) -> dict[str, Any]:
         d = self.difference
         return {"what": self.what, "verdict": self.verdict, "difference": None if d is None else round(d.value, 2),
-                "interval": None if d is None else d.ci, "paper_difference": self.paper}
+                "interval": None if d is None else d.ci, "paper_difference": self.paper,
+                "seeds": None if d is None or d.seeds is None else list(d.seeds)}
 
 
 @dataclass(frozen=True)
@@ -144,6 +159,7 @@ class Claim:
                 "part": None if part is None else part.what,
                 "difference": None if part is None else round(part.difference.value, 2),
                 "interval": None if part is None else part.difference.ci,
+                "seeds": None if part is None or part.difference.seeds is None else list(part.difference.seeds),
                 "paper": self.paper, "paper_difference": paper_difference, "ours": self.ours,
                 "quantities": {k: {"mean": round(e.value, 2), "interval": e.ci} for k, e in self.quantities.items()},
                 "parts": [p.to_json() for p in self.parts]}
@@ -179,7 +195,9 @@ def _sub(a: float | None, b: float | None, margin: float = 0.0) -> float | None:
 def _text(estimates: dict[str, Estimate], part: Part | None = None) -> str:
     shown = [f"{name} {format_pm(e.value, e.ci)}" for name, e in estimates.items()]
     if part is not None and part.difference is not None:
-        shown.append(f"{part.what}: {format_pm(part.difference.value, part.difference.ci)}")
+        d = part.difference
+        on = f" (seed{'s' if len(d.seeds) > 1 else ''} {', '.join(map(str, d.seeds))})" if d.seeds else ""
+        shown.append(f"{part.what}: {format_pm(d.value, d.ci)}{on}")
     return "; ".join(shown)
 
 
@@ -246,15 +264,20 @@ def evaluate_claims(results: Sequence[RunResults], arch: str | None, *, split: s
 
     # 3. the Avg SR order
     chain = ("cnav", "replay", "merge", "lwf", "finetune")
+
+    def comparable(a: str, b: str) -> bool:
+        return a in runs and b in runs and not stage_counts_differ(runs[a], runs[b])
+
     parts = []
     for larger, smaller in zip(chain[:3], chain[1:4], strict=True):
-        both = larger in runs and smaller in runs
-        parts.append(Part(f"{larger} − {smaller}", boot.difference(runs[larger], avg, runs[smaller]) if both
+        both = comparable(larger, smaller)
+        parts.append(Part(f"{larger} − {smaller}", paired_difference(boot, runs[larger], avg, runs[smaller]) if both
                           else None, _sub(paper_avg(larger), paper_avg(smaller))))
     for a, b in (("lwf", "finetune"), ("finetune", "lwf")):
-        both = a in runs and b in runs
+        both = comparable(a, b)
         parts.append(Part(f"{a} − {b} + {EQUIVALENCE_POINTS:g}",
-                          boot.difference(runs[a], avg, runs[b], margin=-EQUIVALENCE_POINTS) if both else None,
+                          paired_difference(boot, runs[a], avg, runs[b], margin=-EQUIVALENCE_POINTS) if both
+                          else None,
                           _sub(paper_avg(a), paper_avg(b), -EQUIVALENCE_POINTS)))
     values = [paper_avg(m) for m in chain]
     shown = [f"{name} {v:.1f}" for name, v in zip(("C-Nav", "DP", "Merge", "LwF", "Finetuning"), values, strict=True)

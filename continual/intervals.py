@@ -16,6 +16,20 @@ and the quality bars must compute them one way.
   every stage and in every run evaluated on them (differences between methods are paired by episode, and by
   seed when both have the same seeds), and an interval does not depend on which other runs are in a table.
   The interval is the 2.5th and 97.5th percentile of the statistic over `BOOTSTRAP_RESAMPLES` resamples.
+- **Few seeds.** Drawing n seeds with replacement gives their mean the spread of the plug-in variance,
+  (n − 1)/n of the unbiased one: half of it for two seeds, two thirds for three (the percentile bootstrap over
+  runs as the field uses it, e.g. rliable; no correction here: a rescaled seed part, tried, leaves [0, 100]
+  when two seeds disagree widely). So the seed part of an interval over two seeds is too narrow, and with one
+  seed the interval is conditional on that training seed (the episodes' noise only): read verdicts on fewer
+  than three seeds as provisional.
+- **Differences between continual methods** (the quality bars and the claims) use the seeds both have when
+  they share any (`shared_seeds`): runs of one seed start from the same stage-1 policy, so a seed that only one
+  side has would add its own policy and training noise to the difference, not the method's effect; the
+  difference's `seeds` says which were used. Methods with no seed in common are compared unpaired. (A
+  stage-1 setting, `continual.stage1_compare`, stays the mean over all its records.)
+- **Scope.** The evaluation episodes are a fixed set (the preset's unseen houses), and episodes are drawn as
+  independent within a category; episodes of one house are correlated, so an interval speaks for these
+  houses' episodes, not for houses in general (a house-level bootstrap would be wider).
 - **Without per-episode records** (a results.json written before they were kept, with no stage
   `evaluation.json` to fill them from): a category's SR is resampled from its counts (sr x episodes / 100
   successes), unpaired (drawn apart per run and stage); its SPL has no interval (None).
@@ -50,7 +64,7 @@ if TYPE_CHECKING:
 
 __all__ = ["BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "FAILS", "HOLDS", "LEVEL", "NOT_MEASURED", "UNDECIDED",
            "Bootstrap", "Estimate", "MissingEpisodes", "avg_statistic", "category_successes", "format_ci",
-           "format_pm", "last_statistic", "stage_statistic", "wilson_interval"]
+           "format_pm", "last_statistic", "shared_seeds", "stage_statistic", "wilson_interval"]
 
 LEVEL = 0.95
 BOOTSTRAP_RESAMPLES = 2000
@@ -74,6 +88,8 @@ class Estimate:
     value: float
     low: float | None = None
     high: float | None = None
+    seeds: tuple[int, ...] | None = None
+    """a difference's: the training seeds it was computed on (`shared_seeds`); None elsewhere"""
 
     @property
     def ci(self) -> list[float] | None:
@@ -189,7 +205,10 @@ def stage_statistic(index: int, metric: str = "sr", which: str = "all") -> Stati
         raise ValueError(f"unknown category set {which!r} (expected one of: all, new, old)")
 
     def statistic(stages: Sequence[StageResult], cell: Cell) -> Any:
-        return _stage_mean(stages, cell, index % len(stages), metric, which)
+        position = index + len(stages) if index < 0 else index
+        if not 0 <= position < len(stages):
+            raise IndexError(f"stage position {index} of a run with {len(stages)} stages")
+        return _stage_mean(stages, cell, position, metric, which)
     return statistic
 
 
@@ -203,6 +222,15 @@ def avg_statistic(metric: str = "sr") -> Statistic:
 def last_statistic(metric: str = "sr") -> Statistic:
     """The paper's Last: the final stage's `metric`."""
     return stage_statistic(-1, metric)
+
+
+def shared_seeds(runs_a: Sequence[RunResults], runs_b: Sequence[RunResults]
+                 ) -> tuple[list[RunResults], list[RunResults]]:
+    """Both sides' runs restricted to the training seeds both have, or unchanged when they share none."""
+    common = {r.seed for r in runs_a} & {r.seed for r in runs_b}
+    if not common:
+        return list(runs_a), list(runs_b)
+    return [r for r in runs_a if r.seed in common], [r for r in runs_b if r.seed in common]
 
 
 def run_token(run: RunResults) -> str:
@@ -298,14 +326,17 @@ class Bootstrap:
     def difference(self, runs_a: Sequence[RunResults], statistic_a: Statistic, runs_b: Sequence[RunResults],
                    statistic_b: Statistic | None = None, *, margin: float = 0.0) -> Estimate:
         """A - B - margin, where A and B are means over their runs: its interval uses the same episode draws
-        for both (paired where they share episodes) and, for equal seed sets, the same seed draws."""
+        for both (paired where they share episodes) and, for equal seed sets, the same seed draws. Its `seeds`
+        are those of the runs given (a comparison of continual methods gives the seeds both have:
+        `shared_seeds`)."""
         statistic_b = statistic_b or statistic_a
+        seeds = tuple(sorted({r.seed for r in runs_a} | {r.seed for r in runs_b}))
         value = self.point(runs_a, statistic_a) - self.point(runs_b, statistic_b) - margin
         try:
             reps = self.replicates(runs_a, statistic_a) - self.replicates(runs_b, statistic_b) - margin
         except MissingEpisodes:
-            return Estimate(value)
-        return Estimate(value, *self.interval(reps))
+            return Estimate(value, seeds=seeds)
+        return Estimate(value, *self.interval(reps), seeds=seeds)
 
 
 def stage_intervals(stages: Sequence[StageResult], index: int, bootstrap: Bootstrap | None = None,

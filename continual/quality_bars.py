@@ -29,8 +29,10 @@ from continual.intervals import (
     UNDECIDED,
     Bootstrap,
     Estimate,
+    Statistic,
     avg_statistic,
     format_ci,
+    shared_seeds,
     stage_statistic,
 )
 from continual.results import RunResults
@@ -78,7 +80,31 @@ def _difference_text(d: Estimate) -> str:
 
 
 def _seeds(runs: Sequence[RunResults]) -> str:
-    return f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
+    seeds = sorted(r.seed for r in runs)
+    return f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+
+
+def _compared(a: Sequence[RunResults], b: Sequence[RunResults]) -> str:
+    """Which seeds a difference used (`shared_seeds`), and those it left out."""
+    seeds_a, seeds_b = {r.seed for r in a}, {r.seed for r in b}
+    common = seeds_a & seeds_b
+    if not common or seeds_a == seeds_b:
+        return f"{_seeds(a)} vs {_seeds(b)}"
+    used, left = sorted(common), sorted((seeds_a | seeds_b) - common)
+    return (f"on seed{'s' if len(used) > 1 else ''} {', '.join(map(str, used))}, the seeds both have; "
+            f"left out: seed{'s' if len(left) > 1 else ''} {', '.join(map(str, left))}")
+
+
+def paired_difference(boot: Bootstrap, a: Sequence[RunResults], statistic: Statistic, b: Sequence[RunResults],
+                      *, margin: float = 0.0) -> Estimate:
+    """`boot.difference` of two continual methods on the seeds both have (`continual.intervals.shared_seeds`)."""
+    a, b = shared_seeds(a, b)
+    return boot.difference(a, statistic, b, margin=margin)
+
+
+def stage_counts_differ(*groups: Sequence[RunResults]) -> bool:
+    """Whether the runs of `groups` have different numbers of stages (their Avg SR would not compare)."""
+    return len({len(r.stages) for group in groups for r in group}) > 1
 
 
 FORGETS_CLAIM = f"finetune forgets (old SR after stage 2 <= {FORGET_FRACTION:g} x stage-1 SR)"
@@ -106,9 +132,10 @@ def old_sr_bar(cnav: Sequence[RunResults] | None, other: Sequence[RunResults] | 
     if not cnav or not other or last == 0 or any(len(r.stages) != last + 1 for r in [*cnav, *other]):
         return Bar(claim, NOT_MEASURED, f"needs finished cnav and {name} runs")
     old = stage_statistic(last, "sr", "old")
-    d = boot.difference(cnav, old, other, margin=margin)
-    return Bar(claim, d.verdict(), f"{boot.point(cnav, old):.1f} vs {boot.point(other, old):.1f} after "
-               f"stage {last + 1}; {_difference_text(d)} ({_seeds(cnav)} vs {_seeds(other)}; one episode "
+    d = paired_difference(boot, cnav, old, other, margin=margin)
+    a, b = shared_seeds(cnav, other)
+    return Bar(claim, d.verdict(), f"{boot.point(a, old):.1f} vs {boot.point(b, old):.1f} after "
+               f"stage {last + 1}; {_difference_text(d)} ({_compared(cnav, other)}; one episode "
                f"= {episode_points(cnav[0], last):.1f} points)", d)
 
 
@@ -118,10 +145,13 @@ def avg_sr_bar(claim: str, larger: Sequence[RunResults] | None, smaller: Sequenc
     boot = boot or Bootstrap()
     if not larger or not smaller:
         return Bar(claim, NOT_MEASURED, f"needs finished {names[0]} and {names[1]} runs")
+    if stage_counts_differ(larger, smaller):
+        return Bar(claim, NOT_MEASURED, f"{names[0]} and {names[1]} runs have different numbers of stages")
     avg = avg_statistic("sr")
-    d = boot.difference(larger, avg, smaller)
-    return Bar(claim, d.verdict(), f"{names[0]} {boot.point(larger, avg):.1f} vs {names[1]} "
-               f"{boot.point(smaller, avg):.1f}; {_difference_text(d)} ({_seeds(larger)} vs {_seeds(smaller)})", d)
+    d = paired_difference(boot, larger, avg, smaller)
+    a, b = shared_seeds(larger, smaller)
+    return Bar(claim, d.verdict(), f"{names[0]} {boot.point(a, avg):.1f} vs {names[1]} "
+               f"{boot.point(b, avg):.1f}; {_difference_text(d)} ({_compared(larger, smaller)})", d)
 
 
 def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:

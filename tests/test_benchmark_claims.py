@@ -138,6 +138,22 @@ def test_claim_verdicts(named):
     assert lof.paper == "LOF 52.8 vs uniform 49.4"  # the paper's HM3D-Bev Adaptive vs Uniform Avg SR
 
 
+def test_claims_compare_shared_seeds_and_equal_stage_counts():
+    """cnav (seeds 0 1 2) against cnav:uniform (0 1) is decided on seeds 0 and 1 and says so; a method whose runs
+    have another number of stages leaves the parts that compare with it unmeasured."""
+    from continual.claims import evaluate_claims
+
+    runs = [make_run(m, sr, ablations=a, seed=s, shift=sh) for m, a, sr, seeds, sh in GRID for s in seeds]
+    lof = next(c for c in evaluate_claims(runs, "bev") if c.number == 5)
+    assert lof.to_json()["seeds"] == [0, 1] and lof.ours.endswith("(seeds 0, 1)")
+    short = [r if r.method != "merge" else RunResults(
+        arch=r.arch, method=r.method, split=r.split, preset=r.preset, seed=r.seed, stages=r.stages[:3],
+        stage_order=[1, 2, 3]).finalize() for r in runs]
+    parts = {p.what: p for p in next(c for c in evaluate_claims(short, "bev") if c.number == 3).parts}
+    assert parts["replay − merge"].verdict == parts["merge − lwf"].verdict == NOT_MEASURED
+    assert parts["cnav − replay"].verdict != NOT_MEASURED
+
+
 def test_json_document_schema(runs_dir):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark_table.py"), "--runs", str(runs_dir),
                           "--json"], capture_output=True, text=True, check=True, cwd=ROOT)

@@ -21,6 +21,7 @@ from continual.intervals import (
     format_ci,
     format_pm,
     last_statistic,
+    shared_seeds,
     stage_statistic,
 )
 from continual.results import (
@@ -118,6 +119,32 @@ def test_seeds_are_resampled():
     both = Bootstrap().estimate([good, bad], last_statistic("sr"))
     assert both.value == 50.0 and both.ci == [0.0, 100.0]
     assert Bootstrap().estimate([bad, good], last_statistic("sr")) == both  # seed order does not matter
+
+
+def test_continual_differences_use_the_seeds_both_methods_have():
+    """A seed only one method has would add its own policy to the difference: A on seeds {0}, B on {0, 1} is
+    compared on seed 0 alone (exactly 0 here, where both seed-0 runs are identical) and says so; sides with no
+    seed in common are compared as they are; `Bootstrap.difference` itself takes the runs it is given."""
+    from continual.quality_bars import paired_difference
+
+    a0 = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)}, method="cnav", seed=0)
+    b0 = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)}, method="replay", seed=0)
+    b1 = one_stage_run({"bed": cell("bed", [1] * 40)}, method="replay", seed=1)
+    d = paired_difference(Bootstrap(), [a0], avg_statistic("sr"), [b0, b1])
+    assert (d.value, d.ci, d.seeds) == (0.0, [0.0, 0.0], (0,))
+    assert shared_seeds([a0], [b0, b1]) == ([a0], [b0])
+    apart = paired_difference(Bootstrap(), [a0], avg_statistic("sr"), [b1])
+    assert apart.seeds == (0, 1) and apart.value == pytest.approx(35.0 - 100.0)
+    every = Bootstrap().difference([a0], avg_statistic("sr"), [b0, b1])
+    assert every.seeds == (0, 1) and every.value == pytest.approx(35.0 - (35.0 + 100.0) / 2)
+
+
+def test_stage_positions_do_not_wrap():
+    """-1 is the last stage; a position past the last stage is an error, not stage 1 again."""
+    run = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)})
+    assert Bootstrap().point([run], stage_statistic(-1)) == Bootstrap().point([run], stage_statistic(0)) == 35.0
+    with pytest.raises(IndexError, match="stage position 1 of a run with 1 stages"):
+        Bootstrap().point([run], stage_statistic(1))
 
 
 def test_verdicts_and_formatting():
