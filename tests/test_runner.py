@@ -409,7 +409,7 @@ def test_a_run_starts_from_a_given_first_stage_policy(finished_run, tmp_path):
 def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(finished_run, tmp_path, monkeypatch):
     """A method that keeps no data (finetune, LwF, merge, LoRA) started from a given stage-1 checkpoint never
     asks for stage 1's demonstrations (on a fresh machine that is a collection and an encoding nobody reads);
-    replay and cnav keep them, joint trains on them later: those load every stage."""
+    replay and cnav keep them (cnav:no_fr keeps no buffer), joint trains on them later: those load every stage."""
     import continual.runner as runner
     from continual.strategies import make_strategy
 
@@ -417,6 +417,9 @@ def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(f
              for m in ("finetune", "lwf", "merge", "lora", "replay", "cnav", "joint")}
     assert keeps == {"finetune": False, "lwf": False, "merge": False, "lora": False,
                      "replay": True, "cnav": True, "joint": True}
+    ablated = {a: make_strategy("cnav", ablations=a, arch="transformer").needs_untrained_stage_data()
+               for a in ("no_kd", "no_fr", "uniform")}
+    assert ablated == {"no_kd": True, "no_fr": False, "uniform": True}  # no_fr keeps no buffer
     cfg, _, results = finished_run
     checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
     asked: list[int] = []

@@ -185,6 +185,11 @@ class CNavStrategy(Strategy):
             names.append("frozen_encoder")
         return tuple(names)
 
+    def needs_untrained_stage_data(self) -> bool:
+        """Only feature replay reads an untrained stage's demonstrations (its buffer, filled in `finish_stage`):
+        `no_fr` has no buffer, so a given or adopted stage 1 is not loaded (~1 GB of features on `small`)."""
+        return self.fr
+
     # ---- hooks ---------------------------------------------------------------------------------------
     def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self.teacher = None
