@@ -219,6 +219,14 @@ def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData | None],
     return total
 
 
+def stage_seed(seed: int, index: int) -> int:
+    """The torch seed of stage position `index` > 0 (dropout, LoRA dropout, anything drawing from torch's global
+    generator). Why per stage: a run resumes at its first unfinished stage in a fresh process; seeding each
+    stage makes that stage's training the same whether or not the run was interrupted before it. Stage 1
+    continues the run's start (`torch.manual_seed(seed)`, then backbones and policy initialisation)."""
+    return 1000 * int(seed) + int(index)
+
+
 def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     """Runs (or resumes) the experiment; returns the results dict (also in `<run>/results.json`)."""
     cfg = validate(cfg)
@@ -274,6 +282,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         if given:  # stage 1 is the given checkpoint: the strategy's hooks run on it (buffers, memories), no training
             policy = first_policy
             done["first_stage_policy"] = cfg.first_stage_policy
+        if k > 0:  # a later stage draws from its own seed, so a resumed run trains it as an uninterrupted one
+            torch.manual_seed(stage_seed(cfg.seed, k))
         strategy.before_stage(k, policy, data)
         if given:
             log = {"steps": 0, "final": {}, "history": []}

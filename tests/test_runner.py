@@ -63,9 +63,14 @@ def test_final_loss_terms_average_the_tail_of_the_log():
 
 
 def test_resume_continues_at_first_unfinished_stage(finished_run, capsys):
+    """A run killed during stage 3 redoes stages 3 and 4 only, and trains them to the same weights as the
+    uninterrupted run (each later stage seeds torch itself: `stage_seed`)."""
+    from agents.bc import load_policy
+
     cfg, _, results = finished_run
     run_dir = tmp_run_dir(cfg)
     kept = (run_dir / "stage_2" / "policy.pt").stat().st_mtime_ns
+    uninterrupted = {k: load_policy(run_dir / f"stage_{k}" / "policy.pt").state_dict() for k in (3, 4)}
     (run_dir / "stage_3" / "done.json").unlink()  # as if killed during stage 3
     (run_dir / "results.json").unlink()
     again = run_stages(cfg, progress=False)
@@ -75,6 +80,9 @@ def test_resume_continues_at_first_unfinished_stage(finished_run, capsys):
     assert (run_dir / "stage_2" / "policy.pt").stat().st_mtime_ns == kept
     assert [s["stage"] for s in again["stages"]] == [1, 2, 3, 4]
     assert again["stages"][:2] == results["stages"][:2]
+    for k, weights in uninterrupted.items():
+        resumed = load_policy(run_dir / f"stage_{k}" / "policy.pt").state_dict()
+        assert resumed.keys() == weights.keys() and all(torch.equal(resumed[n], weights[n]) for n in weights), k
 
 
 def test_resume_with_other_configuration_is_refused(finished_run):
