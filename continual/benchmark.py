@@ -82,9 +82,9 @@ def parse_method(entry: str) -> tuple[str, tuple[str, ...]]:
 def _share_first_stages(configs: list[RunConfig], committed: Mapping[str, Path] | None = None
                         ) -> list[list[RunConfig]]:
     """Two waves: the first config of each (arch, seed) trains everything; the others adopt its stage 1.
-    A source in `committed` ({run name: committed folder}, `committed_runs`) is not run again: its committed
-    folder is the others' stage-1 source (with a `first_stage_policy`, which holds the weights the commit left
-    out)."""
+    A config in `committed` ({run name: committed folder}, `committed_runs`) is in neither wave, and a committed
+    source's folder is the others' stage-1 source (with a `first_stage_policy`, which holds the weights the
+    commit left out)."""
     committed = committed or {}
     sources: dict[tuple[str, int], RunConfig] = {}
     adopters = []
@@ -96,7 +96,7 @@ def _share_first_stages(configs: list[RunConfig], committed: Mapping[str, Path] 
             source = sources[key].name()
             folder = committed.get(source, Path(cfg.out) / source)
             adopters.append(replace(cfg, first_stage_from=str(folder)))
-    return [[c for c in sources.values() if c.name() not in committed], adopters]
+    return [[c for c in wave if c.name() not in committed] for wave in (list(sources.values()), adopters)]
 
 
 def committed_runs(configs: list[RunConfig], folder: str | Path) -> dict[str, Path]:
@@ -322,11 +322,7 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
         if minutes is None or minutes > max_minutes:
             raise GridError(f"the grid's {todo} runs to do take {format_minutes(minutes)} (over {max_minutes:.0f} "
                             "min); pass --yes to run it, or name fewer --archs / --methods / --seeds")
-    if share_first_stage:
-        waves = _share_first_stages(configs, done)
-        waves[1] = [c for c in waves[1] if c.name() not in done]
-    else:
-        waves = [to_run[:1], to_run[1:]]
+    waves = _share_first_stages(configs, done) if share_first_stage else [to_run[:1], to_run[1:]]
     failures: dict[str, str] = {}
     if use_ray:
         failures = run_on_ray([cfg for wave in waves for cfg in wave], address=ray_address, num_cpus=ray_cpus,

@@ -129,11 +129,11 @@ def old_sr_bar(cnav: Sequence[RunResults] | None, other: Sequence[RunResults] | 
     boot = boot or Bootstrap()
     claim = f"cnav old SR at the last stage >= {name}'s" + (f" + {margin:g}" if margin else "")
     last = None if not cnav else len(cnav[0].stages) - 1
-    if not cnav or not other or last == 0 or any(len(r.stages) != last + 1 for r in [*cnav, *other]):
+    if not cnav or not other or last == 0 or stage_counts_differ(cnav, other):
         return Bar(claim, NOT_MEASURED, f"needs finished cnav and {name} runs")
     old = stage_statistic(last, "sr", "old")
-    d = paired_difference(boot, cnav, old, other, margin=margin)
     a, b = shared_seeds(cnav, other)
+    d = boot.difference(a, old, b, margin=margin)
     return Bar(claim, d.verdict(), f"{boot.point(a, old):.1f} vs {boot.point(b, old):.1f} after "
                f"stage {last + 1}; {_difference_text(d)} ({_compared(cnav, other)}; one episode "
                f"= {episode_points(cnav[0], last):.1f} points)", d)
@@ -148,8 +148,8 @@ def avg_sr_bar(claim: str, larger: Sequence[RunResults] | None, smaller: Sequenc
     if stage_counts_differ(larger, smaller):
         return Bar(claim, NOT_MEASURED, f"{names[0]} and {names[1]} runs have different numbers of stages")
     avg = avg_statistic("sr")
-    d = paired_difference(boot, larger, avg, smaller)
     a, b = shared_seeds(larger, smaller)
+    d = boot.difference(a, avg, b)
     return Bar(claim, d.verdict(), f"{names[0]} {boot.point(a, avg):.1f} vs {names[1]} "
                f"{boot.point(b, avg):.1f}; {_difference_text(d)} ({_compared(larger, smaller)})", d)
 
