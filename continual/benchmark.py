@@ -18,6 +18,7 @@ resumes on its own, so re-running the grid only does what is missing.
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import sys
@@ -27,6 +28,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from .progress_commit import progress_for, restore_progress
 from .runner import RunConfig, prepare_run_dir, run_stages, validate
 
 RAY_ENV_PREFIXES = ("CNAV_",)
@@ -112,11 +114,34 @@ def committed_runs(configs: list[RunConfig], folder: str | Path) -> dict[str, Pa
     return found
 
 
+def restore_committed_progress(configs: list[RunConfig], folder: str | Path) -> dict[str, int]:
+    """Restore into `runs/` the progress commits (`continual.progress_commit`) in `folder` of the unfinished
+    `configs`, so that a grid on another machine resumes each after its last committed stage; returns {run name:
+    finished stages}. A progress folder of another configuration under a run's name raises `RunError`."""
+    restored = {}
+    for cfg in configs:
+        saved = Path(folder) / cfg.name()
+        if not (saved / "config.json").is_file():
+            continue
+        prepare_run_dir(replace(cfg, out=str(folder)), create=False)  # refuses another configuration
+        restored[cfg.name()] = restore_progress(saved, Path(cfg.out) / cfg.name())
+        print(f"resume {cfg.name()}: {restored[cfg.name()]} finished stages (progress committed in {folder})")
+    return restored
+
+
 def run_finished(cfg: RunConfig) -> bool:
     """Whether the run folder holds a finished run: results.json and every stage's done.json."""
-    run_dir = Path(cfg.out) / cfg.name()
-    return (run_dir / "results.json").is_file() and all(
-        (run_dir / f"stage_{k}" / "done.json").is_file() for k in range(1, len(cfg.stage_order) + 1))
+    return run_finished_folder(Path(cfg.out) / cfg.name(), len(cfg.stage_order))
+
+
+def run_finished_folder(run_dir: str | Path, stages: int | None = None) -> bool:
+    """Whether `run_dir` holds a finished run of `stages` stages (None: as many as its results.json lists)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "results.json").is_file():
+        return False
+    if stages is None:
+        stages = len(json.loads((run_dir / "results.json").read_text())["stages"])
+    return all((run_dir / f"stage_{k}" / "done.json").is_file() for k in range(1, stages + 1))
 
 
 def cpu_share(cfg: RunConfig) -> float:
@@ -293,7 +318,9 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     unknown (None: no limit).
     `committed`: a folder of committed runs (`benchmarks/hm3d-small`, `committed_runs`); the grid's runs found
     there are skipped and tabulated from there (with `share_first_stage`, a committed source serves its arch and
-    seed's other methods), so one grid command resumes from what is committed."""
+    seed's other methods), so one grid command resumes from what is committed; the unfinished runs' progress
+    commits beside it (`<committed>/../in-progress/<name>`, `continual.progress_commit`) are restored into `out`
+    first, so those runs continue after their last committed stage."""
     from .report import write_comparison_report
     from .strategies import worker_import_paths
 
@@ -315,6 +342,8 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     for name, folder in done.items():
         print(f"skip {name}: committed in {folder.parent}")
     to_run = [c for c in configs if c.name() not in done]
+    if committed is not None:
+        restore_committed_progress(to_run, progress_for(committed))
     if max_minutes is not None:
         minutes = estimate_minutes(to_run, 1 if use_ray else workers)
         todo = sum(not run_finished(c) for c in to_run)

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from cnav_sapien.fileio import atomic_write_text
 from continual.claims import entry_name
+from continual.progress_commit import drop_progress
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
 from continual.timing import TIMING_HEADER, timing_row
 
@@ -85,7 +86,8 @@ def commit_run(run_dir: str | Path, root: str | Path = "benchmarks", *, command:
     """Copy the finished run `run_dir` to `<root>/<split>-<preset>/<run folder name>/` and rewrite that
     folder's README; returns the committed folder. `command` is the command that made the run (kept in
     command.txt and listed in the README). A folder there holding another run (other results.json or
-    config.json) is replaced only with `force`."""
+    config.json) is replaced only with `force`. The run's progress commit (`continual.progress_commit`), if any,
+is removed."""
     run_dir = Path(run_dir)
     if not command.strip():
         raise CommitError("give the command that made the run (it is committed with it)")
@@ -119,6 +121,7 @@ def commit_run(run_dir: str | Path, root: str | Path = "benchmarks", *, command:
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     write_index(table)
+    drop_progress(root, run.split, run.preset, run_dir.name)  # its progress commit, if any, is superseded
     return dest
 
 

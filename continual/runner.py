@@ -245,6 +245,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     stage_results: list[dict] = []
     stages_data: list[FeatureStageData] = []
     seen: list[str] = []
+    resume_from: Path | None = None  # the last finished stage so far: its policy and strategy continue the run
     for k, stage in enumerate(cfg.stage_order):
         new = list(stage_categories(cfg.split, stage))
         seen += new
@@ -263,11 +264,13 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         data_seconds = time.perf_counter() - t_data
         stages_data.append(data)
         if (stage_dir / "done.json").exists():
-            policy = load_policy(stage_dir / "policy.pt", cfg.arch)
-            strategy = load_strategy(stage_dir / "strategy")
             stage_results.append(json.loads((stage_dir / "result.json").read_text()))
+            resume_from = stage_dir
             print(f"stage {k + 1} ({stage}: {', '.join(new)}) already done; resuming after it")
             continue
+        if resume_from is not None:
+            policy, strategy = load_finished_stage(resume_from, cfg.arch)
+            resume_from = None
         shutil.rmtree(stage_dir, ignore_errors=True)  # a half-finished stage is redone from its start
         if k == 0 and cfg.first_stage_from:
             policy, result = adopt_first_stage(cfg, Path(cfg.first_stage_from), strategy, data, stage_dir,
@@ -309,6 +312,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         save_stage(stage_dir, policy, strategy, result, evaluation.to_json(), done, backbone_id(backbones))
         stage_results.append(result)
         print(f"stage {k + 1} ({stage}: {', '.join(new)}): SR {result['sr']:.1f}  SPL {result['spl']:.1f}")
+    if resume_from is not None:  # every stage was finished before this call: the last one's strategy reports
+        policy, strategy = load_finished_stage(resume_from, cfg.arch)
     memory = strategy.memory_report()
     memory["raw_replay_bytes"] = raw_replay_bytes(cfg, stages_data, preset.image_size, _per_category(cfg, preset))
     results = RunResults(
@@ -320,6 +325,16 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+def load_finished_stage(stage_dir: Path, arch: str):
+    """(policy, strategy) of the finished stage `stage_dir`, where a resumed run continues. Only the last
+    finished stage's are read, so a run folder restored from a progress commit (`continual.progress_commit`,
+    which keeps them for that stage only) resumes like the folder it was taken from."""
+    missing = [name for name in ("policy.pt", "strategy") if not (stage_dir / name).exists()]
+    if missing:
+        raise RunError(f"{stage_dir} is finished (done.json) but has no {' or '.join(missing)} to continue from")
+    return load_policy(stage_dir / "policy.pt", arch), load_strategy(stage_dir / "strategy")
 
 
 def final_loss_terms(history: list[dict], tail: float = 0.1) -> dict[str, float]:

@@ -6,7 +6,14 @@
 
 Copies results.json, config.json, each stage's evaluation.json and done.json and the command (no checkpoints,
 no features), and rewrites the folder's README.md; a different run already committed under the same name is
-refused without --force.
+refused without --force. Committing a finished run removes its progress commit.
+
+An unfinished run whose machine will not last (a session's end) is kept with --in-progress: its finished
+stages' records and the last finished stage's policy and strategy state go to
+benchmarks/in-progress/<split>-<preset>/<run>/ (continual/progress_commit.py), and the grid command with
+--committed benchmarks/<split>-<preset> restores it on the next machine and continues after that stage:
+
+    python scripts/commit_run.py --in-progress runs/bev__lwf__hm3d__small__0__s1policy --command "<grid command>"
 """
 
 from __future__ import annotations
@@ -29,13 +36,22 @@ class Args:
     """benchmarks folder; each run goes to <to>/<split>-<preset>/<run folder name>/"""
     force: bool = False
     """replace a different run already committed under the same name"""
+    in_progress: bool = False
+    """commit an unfinished run's finished stages (with the last one's checkpoint) as progress to resume from on
+    another machine, instead of refusing it (a finished run is committed as always)"""
 
 
 def main(args: Args) -> None:
+    from continual.benchmark import run_finished_folder
     from continual.benchmark_commit import commit_run
+    from continual.progress_commit import commit_progress, finished_stages
 
     for run_dir in args.runs:
-        print(f"committed: {commit_run(run_dir, args.to, command=args.command, force=args.force)}")
+        if args.in_progress and not run_finished_folder(run_dir):
+            dest = commit_progress(run_dir, args.to, command=args.command)
+            print(f"progress committed ({finished_stages(dest)} finished stages): {dest}")
+        else:
+            print(f"committed: {commit_run(run_dir, args.to, command=args.command, force=args.force)}")
 
 
 if __name__ == "__main__":

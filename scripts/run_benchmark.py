@@ -57,7 +57,9 @@ class Grid:
     committed: str | None = None
     """a folder of committed runs (scripts/commit_run.py), e.g. benchmarks/hm3d-small: the grid's runs found
     there are skipped and tabulated from there (with --share-first-stage a committed run is its seed's stage-1
-    source), so the same grid command resumes from what is committed on a machine whose runs/ is gone"""
+    source), so the same grid command resumes from what is committed on a machine whose runs/ is gone; an
+    unfinished run's progress commit (scripts/commit_run.py --in-progress, in benchmarks/in-progress/hm3d-small)
+    is restored into --out first and the run continues after its last committed stage"""
     ray: bool = False
     """run the grid as Ray tasks on a local Ray started on this machine (needs pip install 'cnav-sapien[ray]')"""
     ray_address: str | None = None

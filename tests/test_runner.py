@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -473,3 +474,95 @@ def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finishe
     second.join(timeout=60)
     assert loaded and len(loaded[0].cache) > 0
     assert (cache_dir / "index.json").stat().st_mtime_ns == built  # loaded, not encoded again
+
+
+def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(finished_run, tmp_path, capsys):
+    """A run stopped after stage 2 (its machine gone) is committed as progress (`commit_run.py --in-progress`):
+    every finished stage's records, and only the last one's checkpoint. The grid with `committed` on a machine
+    whose runs/ is empty restores it, resumes at stage 3 and trains stages 3-4 to the uninterrupted run's
+    weights; committing the finished run then removes the progress folder."""
+    from dataclasses import replace
+
+    from agents.bc import load_policy
+    from continual.benchmark import run_benchmark
+    from continual.benchmark_commit import commit_run
+    from continual.progress_commit import ProgressError, commit_progress
+
+    cfg, _, results = finished_run
+    run_dir = tmp_run_dir(cfg)
+    uninterrupted = {k: load_policy(run_dir / f"stage_{k}" / "policy.pt").state_dict() for k in (3, 4)}
+    half = tmp_path / "old_machine" / cfg.name()
+    shutil.copytree(run_dir, half)
+    for k in (3, 4):
+        shutil.rmtree(half / f"stage_{k}")
+    (half / "results.json").unlink()
+    benchmarks = tmp_path / "benchmarks"
+    with pytest.raises(ProgressError, match="finished all 4 stages"):
+        commit_progress(run_dir, benchmarks, command="x")
+    saved = commit_progress(half, benchmarks, command="python scripts/run_benchmark.py --committed ...")
+    assert saved == benchmarks / "in-progress" / "hm3d-tiny" / cfg.name()
+    assert (saved / "stage_2" / "policy.pt").is_file() and (saved / "stage_2" / "strategy" / "state.pt").is_file()
+    assert not (saved / "stage_1" / "policy.pt").exists() and (saved / "stage_1" / "evaluation.json").is_file()
+    assert not (saved / "stage_3").exists() and (saved / "command.txt").read_text().startswith("python")
+
+    fresh = tmp_path / "new_machine"
+    base = replace(cfg, ablations=(), out=str(fresh))
+    run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=str(fresh), base=base,
+                  committed=benchmarks / "hm3d-tiny")
+    out = capsys.readouterr().out
+    assert f"resume {cfg.name()}: 2 finished stages" in out and "stage 2 (2: toilet) already done" in out
+    assert "stage 3 (3: tv_monitor) already done" not in out
+    resumed = json.loads((fresh / cfg.name() / "results.json").read_text())
+    assert resumed["stages"][:2] == results["stages"][:2]
+    for k, weights in uninterrupted.items():
+        again = load_policy(fresh / cfg.name() / f"stage_{k}" / "policy.pt").state_dict()
+        assert all(torch.equal(again[n], weights[n]) for n in weights), k
+    commit_run(fresh / cfg.name(), benchmarks, command="python scripts/run_benchmark.py --committed ...")
+    assert not saved.exists() and (benchmarks / "hm3d-tiny" / cfg.name() / "results.json").is_file()
+
+
+def test_progress_commits_refuse_what_they_cannot_carry(finished_run, tmp_path, monkeypatch):
+    """One line each: a run with no finished stage, a checkpoint too large for git, a restore over a run
+    folder of another configuration; a finished stage without its checkpoint cannot be resumed from."""
+    import continual.progress_commit as progress
+    from continual.runner import load_finished_stage
+
+    cfg, _, _ = finished_run
+    run_dir = tmp_run_dir(cfg)
+    half = tmp_path / "half" / cfg.name()
+    shutil.copytree(run_dir, half)
+    for k in (2, 3, 4):
+        shutil.rmtree(half / f"stage_{k}")
+    with monkeypatch.context() as m:
+        m.setattr(progress, "MAX_PROGRESS_FILE_BYTES", 1024)
+        with pytest.raises(progress.ProgressError, match="has to finish on one machine"):
+            progress.commit_progress(half, tmp_path / "benchmarks", command="x")
+    script = _commit_run_script()  # the CLI: an unfinished run with --in-progress is committed as progress
+    script.main(script.Args(runs=(half,), command="x", to=tmp_path / "benchmarks", in_progress=True))
+    saved = progress.progress_root(tmp_path / "benchmarks", cfg.split, cfg.preset) / cfg.name()
+    assert progress.finished_stages(saved) == 1 and (saved / "stage_1" / "policy.pt").is_file()
+    shutil.rmtree(half / "stage_1")
+    with pytest.raises(progress.ProgressError, match="no finished stage"):
+        progress.commit_progress(half, tmp_path / "benchmarks", command="x")
+    other = tmp_path / "other" / cfg.name()
+    other.mkdir(parents=True)
+    config = json.loads((run_dir / "config.json").read_text())
+    config["identity"]["seed"] = 7
+    (other / "config.json").write_text(json.dumps(config))
+    with pytest.raises(progress.ProgressError, match="another configuration"):
+        progress.restore_progress(saved, other)
+    assert progress.restore_progress(saved, run_dir) == 4  # a folder with more finished stages is left alone
+    (saved / "stage_1" / "policy.pt").unlink()
+    with pytest.raises(RunError, match="has no policy.pt"):
+        load_finished_stage(saved / "stage_1", cfg.arch)
+
+
+def _commit_run_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("commit_run_script", Path(__file__).parents[1] / "scripts" /
+                                                  "commit_run.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
+    spec.loader.exec_module(module)
+    return module
