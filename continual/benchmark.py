@@ -28,7 +28,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from .progress_commit import progress_for, restore_progress
+from .progress_commit import finished_stages, progress_for, restore_progress
 from .runner import RunConfig, prepare_run_dir, run_stages, validate
 
 RAY_ENV_PREFIXES = ("CNAV_",)
@@ -124,8 +124,13 @@ def restore_committed_progress(configs: list[RunConfig], folder: str | Path) -> 
         if not (saved / "config.json").is_file():
             continue
         prepare_run_dir(replace(cfg, out=str(folder)), create=False)  # refuses another configuration
+        before = finished_stages(Path(cfg.out) / cfg.name())
         restored[cfg.name()] = restore_progress(saved, Path(cfg.out) / cfg.name())
-        print(f"resume {cfg.name()}: {restored[cfg.name()]} finished stages (progress committed in {folder})")
+        if restored[cfg.name()] > before:
+            print(f"resume {cfg.name()}: {restored[cfg.name()]} finished stages (progress committed in {folder})")
+        else:
+            print(f"resume {cfg.name()}: its folder in {cfg.out} has {before} finished stages, as many as or more "
+                  f"than its progress commit in {folder}; kept")
     return restored
 
 
@@ -140,7 +145,7 @@ def run_finished_folder(run_dir: str | Path, stages: int | None = None) -> bool:
     if not (run_dir / "results.json").is_file():
         return False
     if stages is None:
-        stages = len(json.loads((run_dir / "results.json").read_text())["stages"])
+        stages = len(json.loads((run_dir / "results.json").read_text()).get("stages") or [None])
     return all((run_dir / f"stage_{k}" / "done.json").is_file() for k in range(1, stages + 1))
 
 
@@ -342,8 +347,6 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
     for name, folder in done.items():
         print(f"skip {name}: committed in {folder.parent}")
     to_run = [c for c in configs if c.name() not in done]
-    if committed is not None:
-        restore_committed_progress(to_run, progress_for(committed))
     if max_minutes is not None:
         minutes = estimate_minutes(to_run, 1 if use_ray else workers)
         todo = sum(not run_finished(c) for c in to_run)
@@ -351,6 +354,8 @@ def run_benchmark(archs: list[str], methods: list[str], *, split: str = "hm3d", 
         if minutes is None or minutes > max_minutes:
             raise GridError(f"the grid's {todo} runs to do take {format_minutes(minutes)} (over {max_minutes:.0f} "
                             "min); pass --yes to run it, or name fewer --archs / --methods / --seeds")
+    if committed is not None:  # after the refusals above: nothing is written before them
+        restore_committed_progress(to_run, progress_for(committed))
     waves = _share_first_stages(configs, done) if share_first_stage else [to_run[:1], to_run[1:]]
     failures: dict[str, str] = {}
     if use_ray:

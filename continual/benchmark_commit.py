@@ -86,8 +86,8 @@ def commit_run(run_dir: str | Path, root: str | Path = "benchmarks", *, command:
     """Copy the finished run `run_dir` to `<root>/<split>-<preset>/<run folder name>/` and rewrite that
     folder's README; returns the committed folder. `command` is the command that made the run (kept in
     command.txt and listed in the README). A folder there holding another run (other results.json or
-    config.json) is replaced only with `force`. The run's progress commit (`continual.progress_commit`), if any,
-is removed."""
+    config.json) is replaced only with `force`. The run's progress commit (`continual.progress_commit`), if
+    any, is removed."""
     run_dir = Path(run_dir)
     if not command.strip():
         raise CommitError("give the command that made the run (it is committed with it)")
@@ -99,6 +99,7 @@ is removed."""
         if _same_run(run_dir, dest) and (dest / COMMAND_FILE).is_file() and \
                 (dest / COMMAND_FILE).read_text().strip() == command.strip():
             write_index(table)
+            drop_progress(root, run.split, run.preset, run_dir.name)
             return dest
         if not force and not _same_run(run_dir, dest):
             raise CommitError(f"{dest} holds another run (its results.json or config.json differ from "

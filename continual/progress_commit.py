@@ -14,7 +14,8 @@ A progress folder, `<root>/in-progress/<split>-<preset>/<run>/`, holds:
 - `stage_<k>/{done.json, result.json, evaluation.json}` of every finished stage (the records the finished
   run's commit will need);
 - the last finished stage's `policy.pt` and `strategy/` (its weights and the strategy's state: C-Nav's
-  feature buffer, the generators), the only checkpoint a resume reads (`continual.runner.load_finished_stage`).
+  feature buffer, the generators), the only checkpoint a resume reads (`continual.runner.load_finished_stage`),
+  and stage 1's when the run trained it (the grid's other methods of its seed adopt that one).
 
 Checkpoints are large for git (a `small` bev policy is 15 MB, C-Nav's buffer 16 MB), so a file over
 `MAX_PROGRESS_FILE_BYTES` is refused with its size (Data Replay keeps its replayed trajectories' features in
@@ -78,18 +79,28 @@ def _run_identity(run_dir: Path) -> dict:
             "stages": len(config["identity"]["stage_order"])}
 
 
+def _stage_1_trained(run_dir: Path) -> bool:
+    """Whether stage 1 was trained in this run (not a given checkpoint, not adopted from another run): then its
+    checkpoint is what other methods of the grid adopt (`continual.runner.adopt_first_stage`)."""
+    done = json.loads((run_dir / "stage_1" / "done.json").read_text())
+    return not ({"first_stage_policy", "adopted_from"} & done.keys())
+
+
 def _progress_files(run_dir: Path, stages: int) -> list[Path]:
-    """The files a progress commit copies from `run_dir` with `stages` finished, relative to it."""
+    """The files a progress commit copies from `run_dir` with `stages` finished, relative to it: every finished
+    stage's records, the last one's checkpoint, and stage 1's when it was trained here (the grid's other
+    methods adopt it)."""
     files = [Path(CONFIG_FILE)]
     for k in range(1, stages + 1):
         files += [Path(f"stage_{k}") / name for name in STAGE_RECORDS if (run_dir / f"stage_{k}" / name).is_file()]
-    last = run_dir / f"stage_{stages}"
-    for name in CHECKPOINT:
-        path = last / name
-        if not path.exists():
-            raise ProgressError(f"{last} is finished but has no {name}: nothing to resume from")
-        files += [p.relative_to(run_dir) for p in ([path] if path.is_file() else sorted(path.rglob("*")))
-                  if p.is_file()]
+    checkpoints = sorted({stages, *([1] if _stage_1_trained(run_dir) else [])})
+    for k in checkpoints:
+        for name in CHECKPOINT:
+            path = run_dir / f"stage_{k}" / name
+            if not path.exists():
+                raise ProgressError(f"{path.parent} is finished but has no {name}: nothing to resume from")
+            files += [p.relative_to(run_dir) for p in ([path] if path.is_file() else sorted(path.rglob("*")))
+                      if p.is_file()]
     for rel in files:
         size = (run_dir / rel).stat().st_size
         if size > MAX_PROGRESS_FILE_BYTES:
@@ -98,11 +109,13 @@ def _progress_files(run_dir: Path, stages: int) -> list[Path]:
     return files
 
 
-def commit_progress(run_dir: str | Path, root: str | Path = "benchmarks", *, command: str) -> Path:
+def commit_progress(run_dir: str | Path, root: str | Path = "benchmarks", *, command: str,
+                    force: bool = False) -> Path:
     """Copy the finished stages of the unfinished run `run_dir` to `<root>/in-progress/<split>-<preset>/<run>/`
     (replacing an earlier progress commit of it, only once the new copy is complete); returns that folder.
-    Refused (one line): no config.json, no finished stage, or all stages finished (commit it with
-    `scripts/commit_run.py` instead)."""
+    Refused (one line): no config.json, no finished stage, all stages finished (commit it with
+    `scripts/commit_run.py` instead), or, without `force`, a progress commit there of another configuration
+    or with more finished stages (work this copy would throw away)."""
     run_dir = Path(run_dir)
     if not command.strip():
         raise ProgressError("give the command that runs the run (it is committed with its progress)")
@@ -113,10 +126,16 @@ def commit_progress(run_dir: str | Path, root: str | Path = "benchmarks", *, com
     if stages == 0:
         raise ProgressError(f"{run_dir} has no finished stage: no progress to commit")
     if stages >= run["stages"]:
-        raise ProgressError(f"{run_dir} has finished all {stages} stages: commit it as a finished run "
-                            "(scripts/commit_run.py without --in-progress)")
+        raise ProgressError(f"{run_dir} has finished all {stages} stages: resume it once more (it writes its "
+                            "results.json), then commit it as a finished run (scripts/commit_run.py)")
     files = _progress_files(run_dir, stages)
     dest = progress_root(root, run["split"], run["preset"]) / run_dir.name
+    if (dest / CONFIG_FILE).is_file() and not force:
+        if not _same_configuration(dest, run_dir):
+            raise ProgressError(f"{dest} holds the progress of another configuration; give --force to replace it")
+        if finished_stages(dest) > stages:
+            raise ProgressError(f"{dest} holds {finished_stages(dest)} finished stages, {run_dir} only {stages}; "
+                                "give --force to replace it")
     dest.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
     try:
@@ -138,12 +157,9 @@ def restore_progress(saved: str | Path, run_dir: str | Path) -> int:
     Refused (one line) when `run_dir`'s config.json is not the saved one's: another configuration."""
     saved, run_dir = Path(saved), Path(run_dir)
     have, kept = finished_stages(run_dir), finished_stages(saved)
-    if (run_dir / CONFIG_FILE).is_file():
-        theirs = json.loads((saved / CONFIG_FILE).read_text())
-        mine = json.loads((run_dir / CONFIG_FILE).read_text())
-        if mine.get("identity") != theirs.get("identity") or mine.get("backbones_id") != theirs.get("backbones_id"):
-            raise ProgressError(f"{run_dir} belongs to another configuration than its progress commit {saved}; "
-                                "move one of them away")
+    if (run_dir / CONFIG_FILE).is_file() and not _same_configuration(saved, run_dir):
+        raise ProgressError(f"{run_dir} belongs to another configuration than its progress commit {saved}; "
+                            "move one of them away")
     if have >= kept:
         return have
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -156,6 +172,12 @@ def restore_progress(saved: str | Path, run_dir: str | Path) -> int:
         finally:
             shutil.rmtree(staging, ignore_errors=True)
     return kept
+
+
+def _same_configuration(a: Path, b: Path) -> bool:
+    """Whether the run folders `a` and `b` have the same identity and backbones (their config.json)."""
+    mine, theirs = (json.loads((d / CONFIG_FILE).read_text()) for d in (a, b))
+    return mine.get("identity") == theirs.get("identity") and mine.get("backbones_id") == theirs.get("backbones_id")
 
 
 def drop_progress(root: str | Path, split: str, preset: str, name: str) -> Path | None:

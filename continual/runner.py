@@ -48,6 +48,7 @@ from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
+from .progress_commit import finished_stages
 from .report import write_report
 from .results import RunResults, StageResult, save_results
 from .strategies import (
@@ -239,6 +240,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     run_dir = prepare_run_dir(cfg, backbone_id(backbones))
     if cfg.first_stage_from and not (run_dir / "stage_1" / "done.json").exists():
         check_first_stage_source(cfg, Path(cfg.first_stage_from), backbone_id(backbones))  # before any work
+    check_resumable(run_dir)  # a folder restored without its last checkpoint fails now, not after the demos
     policy = new_policy(cfg.arch, backbones, cfg.policy_overrides, detector)
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
                              **_strategy_options(cfg, preset))
@@ -337,6 +339,17 @@ def load_finished_stage(stage_dir: Path, arch: str):
     return load_policy(stage_dir / "policy.pt", arch), load_strategy(stage_dir / "strategy")
 
 
+def check_resumable(run_dir: Path) -> None:
+    """One line when the last finished stage of `run_dir` (`stage_<k>/done.json` for k = 1..n) lacks the
+    checkpoint a resume continues from (`load_finished_stage`), checked before any collection or encoding."""
+    k = finished_stages(run_dir)
+    if k:
+        missing = [name for name in ("policy.pt", "strategy") if not (run_dir / f"stage_{k}" / name).exists()]
+        if missing:
+            raise RunError(f"{run_dir / f'stage_{k}'} is finished (done.json) but has no {' or '.join(missing)} to "
+                           "continue from")
+
+
 def final_loss_terms(history: list[dict], tail: float = 0.1) -> dict[str, float]:
     """Each logged loss term (bc_loss, kd_loss, fr_loss, lwf_kl, loss) averaged over the last `tail` of the
     training log: what the stage's objective was made of at the end (one batch's value is too noisy)."""
@@ -414,6 +427,10 @@ def check_first_stage_source(cfg: RunConfig, source: Path, backbones_id: str | N
                                     source / "stage_1" / "evaluation.json")):
         raise RunError(f"first_stage_from {source}: not a run folder with a finished stage 1 "
                        f"(needs {config_path.name}, stage_1/done.json and stage_1/evaluation.json)")
+    if not cfg.first_stage_policy and not all((source / "stage_1" / name).exists() for name in ("policy.pt",
+                                                                                                 "strategy")):
+        raise RunError(f"first_stage_from {source}: its stage 1 has no policy.pt and strategy/ to adopt (a committed "
+                       "or progress-committed folder serves only together with --first-stage-policy)")
     mismatch = config_mismatch(json.loads(config_path.read_text()), cfg, backbones_id, ignore=FIRST_STAGE_FREE_FIELDS)
     if mismatch:
         raise RunError(f"first_stage_from {source} {mismatch}")

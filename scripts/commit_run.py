@@ -29,13 +29,14 @@ from cnav_sapien.cli import run_cli
 @dataclass
 class Args:
     runs: tyro.conf.Positional[tuple[Path, ...]]
-    """finished run folders to commit"""
+    """run folders to commit (finished ones; with --in-progress also unfinished ones, as progress)"""
     command: str
     """the command that made the run(s)"""
     to: Path = Path("benchmarks")
     """benchmarks folder; each run goes to <to>/<split>-<preset>/<run folder name>/"""
     force: bool = False
-    """replace a different run already committed under the same name"""
+    """replace a different run already committed under the same name (with --in-progress: a progress commit of
+    another configuration or with more finished stages)"""
     in_progress: bool = False
     """commit an unfinished run's finished stages (with the last one's checkpoint) as progress to resume from on
     another machine, instead of refusing it (a finished run is committed as always)"""
@@ -48,7 +49,7 @@ def main(args: Args) -> None:
 
     for run_dir in args.runs:
         if args.in_progress and not run_finished_folder(run_dir):
-            dest = commit_progress(run_dir, args.to, command=args.command)
+            dest = commit_progress(run_dir, args.to, command=args.command, force=args.force)
             print(f"progress committed ({finished_stages(dest)} finished stages): {dest}")
         else:
             print(f"committed: {commit_run(run_dir, args.to, command=args.command, force=args.force)}")

@@ -477,10 +477,11 @@ def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finishe
 
 
 def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(finished_run, tmp_path, capsys):
-    """A run stopped after stage 2 (its machine gone) is committed as progress (`commit_run.py --in-progress`):
-    every finished stage's records, and only the last one's checkpoint. The grid with `committed` on a machine
-    whose runs/ is empty restores it, resumes at stage 3 and trains stages 3-4 to the uninterrupted run's
-    weights; committing the finished run then removes the progress folder."""
+    """A run stopped after stage 3 (its machine gone) is committed as progress (`commit_run.py --in-progress`):
+    every finished stage's records, the last one's checkpoint and stage 1's (trained here: the grid's other
+    methods adopt it), no other. The grid with `committed` on a machine whose runs/ is empty restores it,
+    resumes at stage 4 and trains it to the uninterrupted run's weights; committing the finished run then
+    removes the progress folder."""
     from dataclasses import replace
 
     from agents.bc import load_policy
@@ -488,62 +489,74 @@ def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(fini
     from continual.benchmark_commit import commit_run
     from continual.progress_commit import ProgressError, commit_progress
 
-    cfg, _, results = finished_run
+    cfg, _, _ = finished_run
     run_dir = tmp_run_dir(cfg)
-    uninterrupted = {k: load_policy(run_dir / f"stage_{k}" / "policy.pt").state_dict() for k in (3, 4)}
+    uninterrupted = load_policy(run_dir / "stage_4" / "policy.pt").state_dict()
     half = tmp_path / "old_machine" / cfg.name()
     shutil.copytree(run_dir, half)
-    for k in (3, 4):
-        shutil.rmtree(half / f"stage_{k}")
+    shutil.rmtree(half / "stage_4")
     (half / "results.json").unlink()
     benchmarks = tmp_path / "benchmarks"
     with pytest.raises(ProgressError, match="finished all 4 stages"):
         commit_progress(run_dir, benchmarks, command="x")
     saved = commit_progress(half, benchmarks, command="python scripts/run_benchmark.py --committed ...")
     assert saved == benchmarks / "in-progress" / "hm3d-tiny" / cfg.name()
-    assert (saved / "stage_2" / "policy.pt").is_file() and (saved / "stage_2" / "strategy" / "state.pt").is_file()
-    assert not (saved / "stage_1" / "policy.pt").exists() and (saved / "stage_1" / "evaluation.json").is_file()
-    assert not (saved / "stage_3").exists() and (saved / "command.txt").read_text().startswith("python")
+    assert all((saved / f"stage_{k}" / "policy.pt").is_file() and (saved / f"stage_{k}" / "strategy" / "state.pt")
+               .is_file() for k in (1, 3))
+    assert not (saved / "stage_2" / "policy.pt").exists() and (saved / "stage_2" / "evaluation.json").is_file()
+    assert not (saved / "stage_4").exists() and (saved / "command.txt").read_text().startswith("python")
 
     fresh = tmp_path / "new_machine"
     base = replace(cfg, ablations=(), out=str(fresh))
     run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=str(fresh), base=base,
                   committed=benchmarks / "hm3d-tiny")
     out = capsys.readouterr().out
-    assert f"resume {cfg.name()}: 2 finished stages" in out and "stage 2 (2: toilet) already done" in out
-    assert "stage 3 (3: tv_monitor) already done" not in out
+    assert f"resume {cfg.name()}: 3 finished stages" in out and "stage 3 (3: tv_monitor) already done" in out
+    assert "stage 4 (4: sofa) already done" not in out
     resumed = json.loads((fresh / cfg.name() / "results.json").read_text())
-    assert resumed["stages"][:2] == results["stages"][:2]
-    for k, weights in uninterrupted.items():
-        again = load_policy(fresh / cfg.name() / f"stage_{k}" / "policy.pt").state_dict()
-        assert all(torch.equal(again[n], weights[n]) for n in weights), k
+    assert resumed["stages"][:3] == [json.loads((half / f"stage_{k}" / "result.json").read_text()) for k in (1, 2, 3)]
+    again = load_policy(fresh / cfg.name() / "stage_4" / "policy.pt").state_dict()
+    assert all(torch.equal(again[n], uninterrupted[n]) for n in uninterrupted)
     commit_run(fresh / cfg.name(), benchmarks, command="python scripts/run_benchmark.py --committed ...")
     assert not saved.exists() and (benchmarks / "hm3d-tiny" / cfg.name() / "results.json").is_file()
 
 
 def test_progress_commits_refuse_what_they_cannot_carry(finished_run, tmp_path, monkeypatch):
-    """One line each: a run with no finished stage, a checkpoint too large for git, a restore over a run
-    folder of another configuration; a finished stage without its checkpoint cannot be resumed from."""
+    """One line each: a run with no finished stage, a checkpoint too large for git, a progress commit over one
+    with more finished stages, a restore over a run folder of another configuration, a restored folder whose
+    stage 1 has no checkpoint as another run's stage-1 source, a finished stage without its checkpoint to resume
+    from. A restore fills a local folder with fewer finished stages and leaves one with more alone."""
+    from dataclasses import replace
+
     import continual.progress_commit as progress
-    from continual.runner import load_finished_stage
+    from continual.runner import check_first_stage_source, check_resumable
 
     cfg, _, _ = finished_run
     run_dir = tmp_run_dir(cfg)
-    half = tmp_path / "half" / cfg.name()
-    shutil.copytree(run_dir, half)
-    for k in (2, 3, 4):
-        shutil.rmtree(half / f"stage_{k}")
+    one, two = tmp_path / "one" / cfg.name(), tmp_path / "two" / cfg.name()
+    for folder, drop in ((one, (2, 3, 4)), (two, (3, 4))):
+        shutil.copytree(run_dir, folder)
+        for k in drop:
+            shutil.rmtree(folder / f"stage_{k}")
+    root = tmp_path / "benchmarks"
     with monkeypatch.context() as m:
         m.setattr(progress, "MAX_PROGRESS_FILE_BYTES", 1024)
         with pytest.raises(progress.ProgressError, match="has to finish on one machine"):
-            progress.commit_progress(half, tmp_path / "benchmarks", command="x")
+            progress.commit_progress(two, root, command="x")
     script = _commit_run_script()  # the CLI: an unfinished run with --in-progress is committed as progress
-    script.main(script.Args(runs=(half,), command="x", to=tmp_path / "benchmarks", in_progress=True))
-    saved = progress.progress_root(tmp_path / "benchmarks", cfg.split, cfg.preset) / cfg.name()
-    assert progress.finished_stages(saved) == 1 and (saved / "stage_1" / "policy.pt").is_file()
-    shutil.rmtree(half / "stage_1")
+    script.main(script.Args(runs=(two,), command="x", to=root, in_progress=True))
+    saved = progress.progress_root(root, cfg.split, cfg.preset) / cfg.name()
+    assert progress.finished_stages(saved) == 2
+    with pytest.raises(progress.ProgressError, match="holds 2 finished stages"):
+        progress.commit_progress(one, root, command="x")
+    local = tmp_path / "local" / cfg.name()
+    shutil.copytree(one, local)
+    assert progress.restore_progress(saved, local) == 2 and (local / "stage_2" / "policy.pt").is_file()
+    assert progress.restore_progress(saved, run_dir) == 4  # a folder with more finished stages is left alone
+    assert (run_dir / "stage_2" / "policy.pt").is_file() and (run_dir / "stage_4" / "done.json").is_file()
+    shutil.rmtree(one / "stage_1")
     with pytest.raises(progress.ProgressError, match="no finished stage"):
-        progress.commit_progress(half, tmp_path / "benchmarks", command="x")
+        progress.commit_progress(one, root, command="x")
     other = tmp_path / "other" / cfg.name()
     other.mkdir(parents=True)
     config = json.loads((run_dir / "config.json").read_text())
@@ -551,10 +564,12 @@ def test_progress_commits_refuse_what_they_cannot_carry(finished_run, tmp_path, 
     (other / "config.json").write_text(json.dumps(config))
     with pytest.raises(progress.ProgressError, match="another configuration"):
         progress.restore_progress(saved, other)
-    assert progress.restore_progress(saved, run_dir) == 4  # a folder with more finished stages is left alone
     (saved / "stage_1" / "policy.pt").unlink()
-    with pytest.raises(RunError, match="has no policy.pt"):
-        load_finished_stage(saved / "stage_1", cfg.arch)
+    with pytest.raises(RunError, match="no policy.pt and strategy/ to adopt"):
+        check_first_stage_source(replace(cfg, method="finetune", ablations=()), saved, None)
+    (saved / "stage_2" / "policy.pt").unlink()
+    with pytest.raises(RunError, match="has no policy.pt to continue from"):
+        check_resumable(saved)
 
 
 def _commit_run_script():
