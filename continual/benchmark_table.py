@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -188,6 +189,19 @@ def find_runs(root: str | Path) -> list[NamedRun]:
     return [(path.parent.name, load_results(path)) for path in sorted(Path(root).glob(f"*/{RESULTS_FILE}"))]
 
 
+def episode_houses(root: str | Path) -> dict[str, int]:
+    """{episode id: house seed} of every episode in the stage evaluation records (`stage_<k>/evaluation.json`)
+    of the run folders under `root`: what `continual.intervals.HouseBootstrap` resamples by. An episode listed
+    with two houses raises `ResultsError` (the runs were not evaluated on the same episodes)."""
+    houses: dict[str, int] = {}
+    for path in sorted(Path(root).glob("*/stage_*/evaluation.json")):
+        for episode in json.loads(path.read_text()).get("episodes", []):
+            key, house = episode["episode_id"], int(episode["house_seed"])
+            if houses.setdefault(key, house) != house:
+                raise ResultsError(f"{path}: episode {key} in house {house}, elsewhere in house {houses[key]}")
+    return houses
+
+
 def _estimate_json(e: Estimate | None) -> dict | None:
     return None if e is None else {"mean": round(e.value, 2), "interval": e.ci}
 
@@ -242,9 +256,11 @@ def method_summaries(runs: Sequence[NamedRun]) -> list[dict]:
     return out
 
 
-def claims_by_arch(runs: Sequence[NamedRun]) -> list[tuple[str | None, str | None, Claim]]:
+def claims_by_arch(runs: Sequence[NamedRun], boot: Bootstrap | None = None
+                   ) -> list[tuple[str | None, str | None, Claim]]:
     """(split, preset, claim): the paper's five claims (`continual.claims`) for every (split, preset, arch) that
-    has runs; without any run, the five for no split, preset and arch, each unmeasured."""
+    has runs; without any run, the five for no split, preset and arch, each unmeasured. `boot`: the resampling
+    (default: episodes and seeds)."""
     results = [run for _, run in runs]
     tables = sorted({(r.split, r.preset, r.arch) for r in results},
                     key=lambda t: (t[0], t[1], ARCHS.index(t[2]) if t[2] in ARCHS else len(ARCHS), t[2]))
@@ -252,7 +268,7 @@ def claims_by_arch(runs: Sequence[NamedRun]) -> list[tuple[str | None, str | Non
         return [(None, None, claim) for claim in evaluate_claims([], None)]
     return [(split, preset, claim) for split, preset, arch in tables
             for claim in evaluate_claims([r for r in results if (r.split, r.preset) == (split, preset)], arch,
-                                         split=split)]
+                                         split=split, boot=boot)]
 
 
 def benchmark_document(runs: Sequence[NamedRun], source: str) -> dict:

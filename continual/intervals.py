@@ -29,7 +29,8 @@ and the quality bars must compute them one way.
   stage-1 setting, `continual.stage1_compare`, stays the mean over all its records.)
 - **Scope.** The evaluation episodes are a fixed set (the preset's unseen houses), and episodes are drawn as
   independent within a category; episodes of one house are correlated, so an interval speaks for these
-  houses' episodes, not for houses in general (a house-level bootstrap would be wider).
+  houses' episodes, not for houses in general. `HouseBootstrap` draws houses instead of episodes as a
+  sensitivity read (`benchmark_table.py --resample houses`).
 - **Without per-episode records** (a results.json written before they were kept, with no stage
   `evaluation.json` to fill them from): a category's SR is resampled from its counts (sr x episodes / 100
   successes), unpaired (drawn apart per run and stage); its SPL has no interval (None).
@@ -63,8 +64,8 @@ if TYPE_CHECKING:
     from continual.results import CategoryResult, RunResults, StageResult
 
 __all__ = ["BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "FAILS", "HOLDS", "LEVEL", "NOT_MEASURED", "UNDECIDED",
-           "Bootstrap", "Estimate", "MissingEpisodes", "avg_statistic", "category_successes", "format_ci",
-           "format_pm", "last_statistic", "shared_seeds", "stage_statistic", "wilson_interval"]
+           "Bootstrap", "Estimate", "HouseBootstrap", "MissingEpisodes", "avg_statistic", "category_successes",
+           "format_ci", "format_pm", "last_statistic", "shared_seeds", "stage_statistic", "wilson_interval"]
 
 LEVEL = 0.95
 BOOTSTRAP_RESAMPLES = 2000
@@ -337,6 +338,59 @@ class Bootstrap:
         except MissingEpisodes:
             return Estimate(value, seeds=seeds)
         return Estimate(value, *self.interval(reps), seeds=seeds)
+
+
+class HouseBootstrap(Bootstrap):
+    """The same bootstrap with houses, not episodes, as the unit: each resample draws the evaluation houses with
+    replacement (one draw for every cell, stage, run and method), and a cell's mean weights each of its
+    episodes by how often its house was drawn. Seeds are drawn as in `Bootstrap`.
+
+    Why: episodes of one house share its layout and furniture, so they are not independent; this interval
+    speaks for houses like these rather than for these houses' episodes (the module docstring's "Scope"). It is
+    a sensitivity read beside the issue's episode bootstrap, not a replacement: `benchmark_table.py --resample
+    houses` prints the bars and claims with it.
+
+    Args:
+        houses: {episode id: its house} for every episode the statistics read (`continual.benchmark_table.
+            episode_houses` reads it from committed evaluation records); a missing id raises `MissingEpisodes`.
+
+    A resample in which no drawn house has an episode of some cell leaves that cell (and the statistic) NaN; the
+    percentiles skip such resamples, and `skipped` counts them.
+    """
+
+    def __init__(self, houses: Mapping[str, Any], **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.houses = {str(k): str(v) for k, v in houses.items()}
+        self._house_ids = sorted(set(self.houses.values()))
+        self._index = {h: i for i, h in enumerate(self._house_ids)}
+        if not self._house_ids:
+            raise ValueError("HouseBootstrap needs the house of at least one episode")
+        draw = self._draw("houses|" + "|".join(self._house_ids), len(self._house_ids))
+        self._weights = np.stack([np.bincount(row, minlength=len(self._house_ids)) for row in draw]).astype(float)
+        self.skipped = 0
+
+    def _cell(self, stages: Sequence[StageResult], index: int, category: str, metric: str,
+              token: str | None) -> np.ndarray:
+        cache_key = (id(stages[index]), index, category, metric, token)
+        if cache_key not in self._cells:
+            values, ids = _episode_values(stages[index].per_category[category], metric)
+            if ids is None:
+                raise MissingEpisodes("resampling houses needs per-episode records")
+            missing = [i for i in ids if i not in self.houses]
+            if missing:
+                raise MissingEpisodes(f"no house known for episode {missing[0]}")
+            weights = self._weights[:, [self._index[self.houses[i]] for i in ids]]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self._cells[cache_key] = (weights * values).sum(axis=1) / weights.sum(axis=1)
+            self._kept.append(stages[index])
+        return self._cells[cache_key]
+
+    def interval(self, replicates: np.ndarray) -> tuple[float, float]:
+        kept = replicates[~np.isnan(replicates)]
+        self.skipped = int(replicates.size - kept.size)
+        if kept.size == 0:
+            raise MissingEpisodes("no resample drew a house with episodes of every cell")
+        return _percentiles(kept, self.level)
 
 
 def stage_intervals(stages: Sequence[StageResult], index: int, bootstrap: Bootstrap | None = None,

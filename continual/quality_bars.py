@@ -154,11 +154,12 @@ def avg_sr_bar(claim: str, larger: Sequence[RunResults] | None, smaller: Sequenc
                f"{boot.point(b, avg):.1f}; {_difference_text(d)} ({_compared(larger, smaller)})", d)
 
 
-def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
-    """The issue-6 bars for `arch`, each holds / fails / undecided, or unmeasured (a run it needs is missing)."""
+def continual_bars(results: Sequence[RunResults], arch: str, boot: Bootstrap | None = None) -> list[Bar]:
+    """The issue-6 bars for `arch`, each holds / fails / undecided, or unmeasured (a run it needs is missing);
+    `boot`: the resampling (default: episodes and seeds, `Bootstrap()`)."""
     runs = runs_by_entry(results, arch)
     finetune, cnav, replay = runs.get(("finetune", ())), runs.get(("cnav", ())), runs.get(("replay", ()))
-    boot = Bootstrap()
+    boot = boot or Bootstrap()
     bars = [forgets_bar(finetune, boot), old_sr_bar(cnav, finetune, "finetune", CNAV_MARGIN_POINTS, boot),
             old_sr_bar(cnav, replay, "replay", 0.0, boot)]
 
@@ -177,10 +178,11 @@ def continual_bars(results: Sequence[RunResults], arch: str) -> list[Bar]:
     return bars
 
 
-def format_bars(results: Sequence[RunResults]) -> str:
-    """Markdown: one bullet list of bars per arch that has runs."""
+def format_bars(results: Sequence[RunResults], boot: Bootstrap | None = None) -> str:
+    """Markdown: one bullet list of bars per arch that has runs (`boot` as in `continual_bars`)."""
     archs = sorted({r.arch for r in results})
     blocks = [f"Quality bars ({arch}; difference = claimed larger minus the rest, 95 % interval; holds above 0, "
-              "fails below, undecided across):\n" + "\n".join(b.markdown() for b in continual_bars(results, arch))
+              "fails below, undecided across):\n" + "\n".join(b.markdown()
+                                                             for b in continual_bars(results, arch, boot))
               for arch in archs]
     return "\n\n".join(blocks)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
@@ -42,6 +43,10 @@ class Args:
     """replace README's continual-benchmark block with this folder's tables (its name says split-preset)"""
     readme: Path = Path("README.md")
     """README that --write-readme edits"""
+    resample: Literal["episodes", "houses"] = "episodes"
+    """the bootstrap's unit: episodes (and seeds), as every table and README; houses: print only the quality bars
+    and the claims with the evaluation houses drawn instead of episodes (continual.intervals.HouseBootstrap), a
+    sensitivity read of how far the verdicts carry to other houses (with --json: the claims only)"""
 
 
 def _f(v: float | None) -> str:
@@ -69,6 +74,9 @@ def main(args: Args) -> None:
 
     named = find_runs(args.runs)
     source = args.runs.as_posix()
+    if args.resample == "houses":
+        _print_house_resampled(named, args)
+        return
     if args.json:
         print(json.dumps(benchmark_document(named, source), indent=2, ensure_ascii=False))
         return
@@ -106,6 +114,34 @@ def main(args: Args) -> None:
     if args.write:
         for path in write_benchmark_table(results, args.runs):
             print(f"written: {path}")
+
+
+def _print_house_resampled(named, args: Args) -> None:
+    """The quality bars and the claims with houses resampled (`--resample houses`)."""
+    import json
+
+    from continual.benchmark_table import claims_by_arch, claims_markdown, episode_houses
+    from continual.intervals import HouseBootstrap
+    from continual.quality_bars import format_bars
+    from continual.results import ResultsError
+
+    if args.write_readme:
+        raise ResultsError("--write-readme writes the episode bootstrap's tables; leave out --resample houses")
+    houses = episode_houses(args.runs)
+    if not houses:
+        raise ResultsError(f"no stage evaluation records (stage_<k>/evaluation.json) under {args.runs}: no houses "
+                           "to resample")
+    claims = claims_by_arch(named, HouseBootstrap(houses))
+    if args.json:
+        print(json.dumps({"runs": args.runs.as_posix(), "resample": "houses",
+                          "houses": len(set(houses.values())),
+                          "claims": [{**c.to_json(), "split": sp, "preset": pr} for sp, pr, c in claims]},
+                         indent=2, ensure_ascii=False))
+        return
+    print(f"Resampling the {len(set(houses.values()))} evaluation houses (with seeds), not episodes:\n")
+    print(format_bars([run for _, run in named], HouseBootstrap(houses)))
+    print()
+    print(claims_markdown([claim for _, _, claim in claims]))
 
 
 if __name__ == "__main__":

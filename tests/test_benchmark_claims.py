@@ -288,3 +288,33 @@ def test_readme_times_one_run_per_method_the_median_and_the_index_every_run(tmp_
     timing = index_markdown(tmp_path / "hm3d-small").split("Where each run's time went")[1]
     assert all(f"| `{n}` | " in timing for n in ("ft0", "ft1", "ft2", "rp0", "rp1"))
     assert "| `old` | " not in timing
+
+
+def test_resample_houses_prints_the_claims_with_the_houses_drawn(tmp_path):
+    """`benchmark_table.py --resample houses --json`: the claims with the evaluation houses (from the stage
+    evaluation records) drawn instead of episodes. Finetuning's successes are spread evenly over the 4 houses,
+    so claim 1's difference has no spread at all and holds; an episode recorded in two houses is one line."""
+    from continual.benchmark_table import episode_houses
+
+    for method, old_sr, shift in (("finetune", 0.0, 0), ("replay", 30.0, 0), ("cnav", 35.0, 10)):
+        run = make_run(method, old_sr, shift=shift)
+        run_dir = write_run(tmp_path / "runs", run)
+        for k, stage in enumerate(run.stages, start=1):
+            episodes = [{"episode_id": i, "house_seed": n % 4} for r in stage.per_category.values()
+                        for n, i in enumerate(r.per_episode.episode_id)]
+            (run_dir / f"stage_{k}" / "evaluation.json").write_text(json.dumps({"episodes": episodes}))
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark_table.py"), "--runs",
+                          str(tmp_path / "runs"), "--resample", "houses", "--json"], capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    doc = json.loads(out.stdout)
+    assert doc["resample"] == "houses" and doc["houses"] == 4 and [c["number"] for c in doc["claims"]] == [1, 2, 3,
+                                                                                                          4, 5]
+    forgets = doc["claims"][0]
+    assert forgets["verdict"] == HOLDS and forgets["interval"] == [30.0, 30.0]
+    assert doc["claims"][1]["verdict"] != NOT_MEASURED  # cnav and replay both there
+    bad = tmp_path / "runs" / "bev__replay__hm3d__small__0" / "stage_2" / "evaluation.json"
+    episodes = json.loads(bad.read_text())["episodes"]
+    episodes[0]["house_seed"] = 99
+    bad.write_text(json.dumps({"episodes": episodes}))
+    with pytest.raises(ResultsError, match="elsewhere in house"):
+        episode_houses(tmp_path / "runs")

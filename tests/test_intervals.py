@@ -219,3 +219,44 @@ def test_evaluation_keeps_per_episode_records_for_the_results():
     stage = StageResult.from_eval(1, ["bed", "sofa"], ["bed", "sofa"], per_category, 1.0)
     assert stage.sr == sr == 75.0 and stage.per_category["sofa"].per_episode.success == [True]
     assert stage.spl_ci95 is not None and stage.to_json()["per_category"]["bed"]["per_episode"]["spl"] == [0.8, 0.0]
+
+
+def test_house_bootstrap_draws_houses_not_episodes():
+    """`HouseBootstrap`: with every episode its own house it is the episode bootstrap (scipy's percentile
+    interval, up to resampling noise); with two houses, one all successes and one all failures, a resample
+    holds 0, 1 or 2 copies of each, so the interval spans [0, 100] where the episode bootstrap's is narrow;
+    one house for all episodes leaves no spread; an episode of no known house gives no interval."""
+    from continual.intervals import HouseBootstrap
+
+    run = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)})
+    ids = [f"bed-{i:03d}" for i in range(40)]
+    own = HouseBootstrap({i: n for n, i in enumerate(ids)}).estimate([run], avg_statistic("sr"))
+    ref = stats.bootstrap((100.0 * np.array(SUCCESS_14_OF_40, dtype=float),), np.mean, n_resamples=20_000,
+                          confidence_level=0.95, method="percentile", random_state=0).confidence_interval
+    assert own.low == pytest.approx(ref.low, abs=2.6) and own.high == pytest.approx(ref.high, abs=2.6)
+
+    halves = one_stage_run({"bed": cell("bed", [1] * 20 + [0] * 20)})
+    two = {i: ("a" if n < 20 else "b") for n, i in enumerate(ids)}
+    clustered = HouseBootstrap(two).estimate([halves], avg_statistic("sr"))
+    episodes = Bootstrap().estimate([halves], avg_statistic("sr"))
+    assert clustered.value == episodes.value == 50.0
+    assert clustered.ci == [0.0, 100.0] and 30.0 < episodes.low < episodes.high < 70.0
+    assert HouseBootstrap(dict.fromkeys(ids, 7)).estimate([halves], avg_statistic("sr")).ci == [50.0, 50.0]
+    assert HouseBootstrap({ids[0]: 1}).estimate([halves], avg_statistic("sr")) == Estimate(50.0)
+
+
+def test_house_bootstrap_pairs_methods_by_house_and_skips_empty_draws():
+    """The same house draw serves every run: identical outcomes differ by exactly 0; a category present in one
+    house only is NaN in the resamples that miss that house, which the percentiles skip (`skipped`)."""
+    from continual.intervals import HouseBootstrap
+
+    a = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)}, method="cnav")
+    b = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40)}, method="replay")
+    houses = {f"bed-{i:03d}": i % 5 for i in range(40)}
+    d = HouseBootstrap(houses).difference([a], avg_statistic("sr"), [b])
+    assert d.value == 0.0 and d.ci == [0.0, 0.0]
+    two = one_stage_run({"bed": cell("bed", SUCCESS_14_OF_40), "chair": cell("chair", [1, 0] * 5)})
+    houses.update({f"chair-{i:03d}": 0 for i in range(10)})  # every chair episode in house 0
+    boot = HouseBootstrap(houses)
+    estimate = boot.estimate([two], avg_statistic("sr"))
+    assert estimate.ci is not None and 0 < boot.skipped < boot.resamples  # P(no house 0 in 5 draws) = 0.33
