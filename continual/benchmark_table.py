@@ -364,7 +364,8 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
     command = f"python scripts/benchmark_table.py --runs {source} --write-readme"
     methods = method_summaries(runs)
     lines = [f"Generated from the committed runs in `{source}/` ([what is there]({source}/README.md)) by `{command}`; "
-             "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds); SR / SPL in %.", ""]
+             "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds; `--resample houses` "
+             "draws the evaluation houses instead, [docs/results.md](docs/results.md)); SR / SPL in %.", ""]
     if methods:
         lines += [results_markdown(methods), ""]
     else:
