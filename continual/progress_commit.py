@@ -18,8 +18,8 @@ A progress folder, `<root>/in-progress/<split>-<preset>/<run>/`, holds:
   and stage 1's when the run trained it (the grid's other methods of its seed adopt that one).
 
 Checkpoints are large for git (a `small` bev policy is 15 MB, C-Nav's buffer 16 MB), so a file over
-`MAX_PROGRESS_FILE_BYTES` is refused with its size (Data Replay keeps its replayed trajectories' features in
-its state, some hundred MB on `small`: such a run has to finish within one machine's life). Committing a
+`MAX_PROGRESS_FILE_BYTES` is refused with its size (Data Replay's state names its stored trajectories instead
+of holding them, `continual.strategies.replay`, so it is small too). Committing a
 finished run (`continual.benchmark_commit.commit_run`) removes its progress folder.
 
 Examples:

@@ -581,3 +581,31 @@ def _commit_run_script():
     sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
     spec.loader.exec_module(module)
     return module
+
+
+def test_a_replay_run_carries_its_memory_as_references_across_machines(finished_run, tmp_path):
+    """Replay's checkpoint names its stored trajectories instead of holding them, so its progress commit is
+    small; restored on a fresh folder, the run copies them again out of the earlier stages' data and trains
+    stage 4 to the uninterrupted run's weights, with the same memory report."""
+    from agents.bc import load_policy
+    from continual.progress_commit import commit_progress, restore_progress
+
+    cfg, _, _ = finished_run  # its demonstrations and features are there: this run only trains and evaluates
+    replay = _cfg(tmp_path, method="replay", out=str(tmp_path / "runs"))
+    whole = run_stages(replay, progress=False)
+    run_dir = tmp_run_dir(replay)
+    state = run_dir / "stage_3" / "strategy" / "state.pt"
+    kept = torch.load(state, weights_only=True)
+    assert "memory" not in kept and len(kept["memory_refs"]) > 0 and state.stat().st_size < 64 * 1024
+    uninterrupted = load_policy(run_dir / "stage_4" / "policy.pt").state_dict()
+    half = tmp_path / "half" / replay.name()
+    shutil.copytree(run_dir, half)
+    shutil.rmtree(half / "stage_4")
+    (half / "results.json").unlink()
+    saved = commit_progress(half, tmp_path / "benchmarks", command="x")
+    fresh = tmp_path / "fresh"
+    assert restore_progress(saved, fresh / replay.name()) == 3
+    again = run_stages(_cfg(tmp_path, method="replay", out=str(fresh)), progress=False)
+    resumed = load_policy(fresh / replay.name() / "stage_4" / "policy.pt").state_dict()
+    assert all(torch.equal(resumed[n], uninterrupted[n]) for n in uninterrupted)
+    assert again["memory"] == whole["memory"] and again["stages"][3]["sr"] == whole["stages"][3]["sr"]

@@ -356,6 +356,59 @@ def test_replay_keeps_p_per_category_and_mixes_them_in():
     assert strategy.stored_per_category() == {0: 3, 1: 2, 2: 3, 3: 3}
 
 
+def test_replay_checkpoint_refers_to_its_trajectories_and_restores_them(tmp_path):
+    """Replay's checkpoint keeps which trajectories it stored, not their tensors: a loaded strategy reports the
+    same memory, copies the same trajectories (bitwise, in order) out of `previous` at the next stage and saves
+    the same references; earlier stages' data of other trajectories, or none, is one line; a checkpoint of the
+    earlier format (the tensors) still loads."""
+    arch = "transformer"
+    stages = make_stages(arch)
+    policy = make_policy(arch, CFG)
+    strategy = make_strategy("replay", per_category=2)
+    run_stage(strategy, 0, policy, stages[0])
+    strategy.save(tmp_path / "s")
+    state = torch.load(tmp_path / "s" / "state.pt", weights_only=True)
+    assert "memory" not in state and len(state["memory_refs"]) == len(strategy.memory) == 4
+    assert (tmp_path / "s" / "state.pt").stat().st_size < sum(int(t.bytes()) for t in strategy.memory)
+    resumed = load_strategy(tmp_path / "s")
+    assert resumed.memory_report() == strategy.memory_report() and resumed.memory == []
+    assert resumed.stored_per_category() == strategy.stored_per_category()
+    resumed.before_stage(1, policy, stages[1])
+    assert len(resumed.memory) == len(strategy.memory)
+    for a, b in zip(resumed.memory, strategy.memory, strict=True):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a.keys())
+    assert resumed.memory_refs == strategy.memory_refs and resumed.memory_report() == strategy.memory_report()
+
+    other = InMemoryStageData(stages[1].trajectories, previous=[stages[1]], seed=1)
+    with pytest.raises(StrategyError, match="is not the one the checkpoint stored"):
+        load_strategy(tmp_path / "s").before_stage(1, policy, other)
+    alone = TrajectoryListWithoutPrevious(stages[1].trajectories)
+    with pytest.raises(StrategyError, match="give stage data with `previous`"):
+        load_strategy(tmp_path / "s").training_batches(alone, 4)
+
+    strategy.memory_refs = None  # as if loaded from the earlier format: it saves the tensors
+    strategy.save(tmp_path / "old")
+    assert "memory" in torch.load(tmp_path / "old" / "state.pt", weights_only=True)
+    old = load_strategy(tmp_path / "old")
+    assert len(old.memory) == 4 and old.memory_refs is None
+    assert all(torch.equal(a["action"], b["action"]) for a, b in zip(old.memory, strategy.memory, strict=True))
+
+
+class TrajectoryListWithoutPrevious:
+    """A `StageData` that cannot reach the earlier stages (no `previous`)."""
+
+    def __init__(self, trajectories):
+        self.trajectories = list(trajectories)
+
+    def iter_trajectories(self):
+        return iter(self.trajectories)
+
+    def batches(self, batch_size):
+        from agents.batches import TrajectoryBatches
+
+        return TrajectoryBatches(self.trajectories, batch_size)
+
+
 def test_joint_trains_on_all_stages_so_far():
     stages = make_stages("transformer")
     policy = make_policy("transformer", CFG)

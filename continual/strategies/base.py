@@ -13,6 +13,8 @@ A stage runner drives a strategy like this (stage indices start at 0, the paper'
 After `after_stage` the policy is a plain `NavPolicy` (no adapters, every parameter trainable again), so the
 stage checkpoint is loadable by `agents.bc.load_policy`. Teachers (previous model copies) are not saved:
 `before_stage` of the next stage takes them from the policy checkpoint it is given, which is the same model.
+Data Replay's stored trajectories are not saved either, only which ones they are: `before_stage` of the next
+stage copies them again out of `stage_data.previous` (`CumulativeStageData`), the earlier stages' data.
 Checkpoint between `after_stage` and the next `before_stage` only.
 
 Also here: `StageData` (what a stage must offer), `InMemoryStageData` (a list of trajectories, for tests and
@@ -126,6 +128,14 @@ def sample_per_category(trajectories: Iterable[TensorDictBase], per_category: in
     The kept trajectories are copied (`detached_copy`) and returned grouped by category id, each group in
     the order the trajectories arrived.
     """
+    return [trajectory for _, trajectory in sample_positions_per_category(trajectories, per_category,
+                                                                           generator=generator)]
+
+
+def sample_positions_per_category(trajectories: Iterable[TensorDictBase], per_category: int, *,
+                                  generator: torch.Generator | None = None) -> list[tuple[int, TensorDict]]:
+    """`sample_per_category` with each kept trajectory's position in `trajectories` (the same draws): what a
+    strategy needs to refer to a kept trajectory instead of storing it (`ReplayStrategy`'s checkpoint)."""
     if per_category < 1:
         raise ValueError(f"per_category must be >= 1, got {per_category}")
     reservoirs: dict[int, list[tuple[int, TensorDict]]] = {}
@@ -141,7 +151,7 @@ def sample_per_category(trajectories: Iterable[TensorDictBase], per_category: in
         slot = int(torch.randint(n + 1, (1,), generator=generator))
         if slot < per_category:
             kept[slot] = (position, detached_copy(trajectory))
-    return [traj for category in sorted(reservoirs) for _, traj in sorted(reservoirs[category], key=lambda x: x[0])]
+    return [kept for category in sorted(reservoirs) for kept in sorted(reservoirs[category], key=lambda x: x[0])]
 
 
 class InMemoryStageData:
