@@ -335,9 +335,9 @@ class Bootstrap:
         value = self.point(runs_a, statistic_a) - self.point(runs_b, statistic_b) - margin
         try:
             reps = self.replicates(runs_a, statistic_a) - self.replicates(runs_b, statistic_b) - margin
+            return Estimate(value, *self.interval(reps), seeds=seeds)
         except MissingEpisodes:
             return Estimate(value, seeds=seeds)
-        return Estimate(value, *self.interval(reps), seeds=seeds)
 
 
 class HouseBootstrap(Bootstrap):

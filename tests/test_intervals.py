@@ -260,3 +260,16 @@ def test_house_bootstrap_pairs_methods_by_house_and_skips_empty_draws():
     boot = HouseBootstrap(houses)
     estimate = boot.estimate([two], avg_statistic("sr"))
     assert estimate.ci is not None and 0 < boot.skipped < boot.resamples  # P(no house 0 in 5 draws) = 0.33
+
+
+def test_house_bootstrap_draws_once_for_all_categories():
+    """bed succeeds only in house a, chair only in house b, 10 episodes each per house: a resample that draws
+    a and b unequally moves bed and chair in opposite directions, so with one draw shared by both categories
+    their mean stays exactly 50 in every resample (a draw per category would spread it)."""
+    from continual.intervals import HouseBootstrap
+
+    success = [1] * 10 + [0] * 10
+    run = one_stage_run({"bed": cell("bed", success), "chair": cell("chair", success[::-1])})
+    houses = {f"{c}-{i:03d}": ("a" if i < 10 else "b") for c in ("bed", "chair") for i in range(20)}
+    estimate = HouseBootstrap(houses).estimate([run], avg_statistic("sr"))
+    assert estimate.value == 50.0 and estimate.ci == [50.0, 50.0]

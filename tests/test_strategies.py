@@ -373,6 +373,9 @@ def test_replay_checkpoint_refers_to_its_trajectories_and_restores_them(tmp_path
     resumed = load_strategy(tmp_path / "s")
     assert resumed.memory_report() == strategy.memory_report() and resumed.memory == []
     assert resumed.stored_per_category() == strategy.stored_per_category()
+    resumed.save(tmp_path / "again")  # saved before its memory is restored: the same references and bytes
+    assert torch.load(tmp_path / "again" / "state.pt", weights_only=True)["memory_refs"] == state["memory_refs"]
+    assert load_strategy(tmp_path / "again").memory_report() == strategy.memory_report()
     resumed.before_stage(1, policy, stages[1])
     assert len(resumed.memory) == len(strategy.memory)
     for a, b in zip(resumed.memory, strategy.memory, strict=True):
@@ -382,6 +385,9 @@ def test_replay_checkpoint_refers_to_its_trajectories_and_restores_them(tmp_path
     other = InMemoryStageData(stages[1].trajectories, previous=[stages[1]], seed=1)
     with pytest.raises(StrategyError, match="is not the one the checkpoint stored"):
         load_strategy(tmp_path / "s").before_stage(1, policy, other)
+    with pytest.raises(StrategyError, match="holds 2 stages, but this checkpoint completed 1"):
+        load_strategy(tmp_path / "s").before_stage(1, policy, InMemoryStageData(
+            stages[1].trajectories, previous=[stages[0], stages[0]], seed=1))
     alone = TrajectoryListWithoutPrevious(stages[1].trajectories)
     with pytest.raises(StrategyError, match="give stage data with `previous`"):
         load_strategy(tmp_path / "s").training_batches(alone, 4)

@@ -35,7 +35,9 @@ class ReplayStrategy(Strategy):
     length, category), not their tensors (550 MB on `small`, too large to carry to another machine,
     `continual.progress_commit`): a loaded strategy copies them again out of `stage_data.previous` at the next
     `before_stage` (or `training_batches`), checking each one's traj_id, length and category, so a resumed run
-    trains on the same memory. A checkpoint of the earlier format (the tensors themselves) still loads.
+    trains on the same trajectories (with their features as encoded on the machine it resumes on: a cache
+    encoded elsewhere may differ in low bits, as for every stage's own data). A checkpoint of the earlier format
+    (the tensors themselves) still loads.
 
     Keyword Args:
         per_category (int): p, trajectories kept per category. Defaults to `PAPER.replay_per_category` (80).
@@ -115,6 +117,9 @@ class ReplayStrategy(Strategy):
         if previous is None:
             raise StrategyError("replay: this checkpoint refers to earlier stages' trajectories; give stage data "
                                 "with `previous` (the earlier stages' data, `CumulativeStageData`)")
+        if len(previous) != len(self.completed):  # a reference's stage index is its place in `previous`
+            raise StrategyError(f"replay: the stage data's `previous` holds {len(previous)} stages, but this "
+                                f"checkpoint completed {len(self.completed)}: one entry per earlier stage, in order")
         stages: dict[int, list] = {}
         memory = []
         for stage_index, position, traj_id, length, category in self._pending:
