@@ -583,29 +583,41 @@ def _commit_run_script():
     return module
 
 
-def test_a_replay_run_carries_its_memory_as_references_across_machines(finished_run, tmp_path):
+def test_a_replay_run_carries_its_memory_as_references_across_machines(finished_run, tmp_path, monkeypatch):
     """Replay's checkpoint names its stored trajectories instead of holding them, so its progress commit is
-    small; restored on a fresh folder, the run copies them again out of the earlier stages' data and trains
-    stage 4 to the uninterrupted run's weights, with the same memory report."""
+    small; restored on a fresh folder, the run copies them again out of stage 1's data and trains stage 2 to
+    the uninterrupted run's weights. (Both runs stop when stage 3 asks for its data, to keep the test short.)"""
+    import continual.runner as runner
     from agents.bc import load_policy
     from continual.progress_commit import commit_progress, restore_progress
 
-    cfg, _, _ = finished_run  # its demonstrations and features are there: this run only trains and evaluates
+    class Stop(Exception):
+        pass
+
+    real = runner.stage_features
+
+    def until_stage_3(cfg, stage, backbones):
+        if stage == 3:
+            raise Stop
+        return real(cfg, stage, backbones)
+
+    monkeypatch.setattr(runner, "stage_features", until_stage_3)  # finished_run left the demos and features
     replay = _cfg(tmp_path, method="replay", out=str(tmp_path / "runs"))
-    whole = run_stages(replay, progress=False)
+    with pytest.raises(Stop):
+        run_stages(replay, progress=False)
     run_dir = tmp_run_dir(replay)
-    state = run_dir / "stage_3" / "strategy" / "state.pt"
+    state = run_dir / "stage_1" / "strategy" / "state.pt"
     kept = torch.load(state, weights_only=True)
     assert "memory" not in kept and len(kept["memory_refs"]) > 0 and state.stat().st_size < 64 * 1024
-    uninterrupted = load_policy(run_dir / "stage_4" / "policy.pt").state_dict()
-    half = tmp_path / "half" / replay.name()
-    shutil.copytree(run_dir, half)
-    shutil.rmtree(half / "stage_4")
-    (half / "results.json").unlink()
-    saved = commit_progress(half, tmp_path / "benchmarks", command="x")
+    uninterrupted = load_policy(run_dir / "stage_2" / "policy.pt").state_dict()
+    memory = json.loads((run_dir / "stage_2" / "strategy" / "strategy.json").read_text())["memory"]
+    shutil.rmtree(run_dir / "stage_2")
+    saved = commit_progress(run_dir, tmp_path / "benchmarks", command="x")
     fresh = tmp_path / "fresh"
-    assert restore_progress(saved, fresh / replay.name()) == 3
-    again = run_stages(_cfg(tmp_path, method="replay", out=str(fresh)), progress=False)
-    resumed = load_policy(fresh / replay.name() / "stage_4" / "policy.pt").state_dict()
+    assert restore_progress(saved, fresh / replay.name()) == 1
+    with pytest.raises(Stop):
+        run_stages(_cfg(tmp_path, method="replay", out=str(fresh)), progress=False)
+    resumed = load_policy(fresh / replay.name() / "stage_2" / "policy.pt").state_dict()
     assert all(torch.equal(resumed[n], uninterrupted[n]) for n in uninterrupted)
-    assert again["memory"] == whole["memory"] and again["stages"][3]["sr"] == whole["stages"][3]["sr"]
+    summary = fresh / replay.name() / "stage_2" / "strategy" / "strategy.json"
+    assert json.loads(summary.read_text())["memory"] == memory
