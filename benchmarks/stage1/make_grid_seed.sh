@@ -6,7 +6,7 @@
 # committed as benchmarks/stage1/bev_effnet_search_cues_dagger2_sample_gate03_s<seed>_eval/ (policy.pt included),
 # the checkpoint `run_benchmark.py --first-stage-policy '..._s{seed}_eval/policy.pt'` reads.
 #
-#   bash benchmarks/stage1/make_grid_seed.sh 2      # about 2 h on 2 cores; resumable: finished steps are skipped
+#   bash benchmarks/stage1/make_grid_seed.sh 2      # about 1.5 h on 2 cores (86 min for seed 2); resumable
 #
 # Run it from a frozen worktree of a commit (docs/experiments/2026-12-21-hm3d-small-grid.md, "Fifth run"), with
 # PYTHONPATH set to that worktree and PY to the project's python; data/ and runs/ are those of the worktree.
