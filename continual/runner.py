@@ -48,7 +48,7 @@ from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 
-from .progress_commit import finished_stages
+from .progress_commit import CHECKPOINT, finished_stages
 from .report import write_report
 from .results import RunResults, StageResult, save_results
 from .strategies import (
@@ -333,10 +333,15 @@ def load_finished_stage(stage_dir: Path, arch: str):
     """(policy, strategy) of the finished stage `stage_dir`, where a resumed run continues. Only the last
     finished stage's are read, so a run folder restored from a progress commit (`continual.progress_commit`,
     which keeps them for that stage only) resumes like the folder it was taken from."""
-    missing = [name for name in ("policy.pt", "strategy") if not (stage_dir / name).exists()]
+    _require_checkpoint(stage_dir)
+    return load_policy(stage_dir / "policy.pt", arch), load_strategy(stage_dir / "strategy")
+
+
+def _require_checkpoint(stage_dir: Path) -> None:
+    """One line when the finished stage `stage_dir` lacks the checkpoint a resume continues from."""
+    missing = [name for name in CHECKPOINT if not (stage_dir / name).exists()]
     if missing:
         raise RunError(f"{stage_dir} is finished (done.json) but has no {' or '.join(missing)} to continue from")
-    return load_policy(stage_dir / "policy.pt", arch), load_strategy(stage_dir / "strategy")
 
 
 def check_resumable(run_dir: Path) -> None:
@@ -344,10 +349,7 @@ def check_resumable(run_dir: Path) -> None:
     checkpoint a resume continues from (`load_finished_stage`), checked before any collection or encoding."""
     k = finished_stages(run_dir)
     if k:
-        missing = [name for name in ("policy.pt", "strategy") if not (run_dir / f"stage_{k}" / name).exists()]
-        if missing:
-            raise RunError(f"{run_dir / f'stage_{k}'} is finished (done.json) but has no {' or '.join(missing)} to "
-                           "continue from")
+        _require_checkpoint(run_dir / f"stage_{k}")
 
 
 def final_loss_terms(history: list[dict], tail: float = 0.1) -> dict[str, float]:
