@@ -10,7 +10,7 @@ import fcntl
 import hashlib
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -45,6 +45,39 @@ def replace_directory(staging: Path, directory: Path) -> Path:
         shutil.rmtree(old)
     else:
         staging.rename(directory)
+    return directory
+
+
+def first_file_over(root: Path, files: Sequence[Path], limit: int) -> tuple[Path, int] | None:
+    """The first of `files` (relative to `root`) with more than `limit` bytes, with its size; None when all fit.
+    Why: what goes into git (committed runs, progress commits) has a per-file limit; each caller words its own
+    refusal."""
+    for rel in files:
+        size = (root / rel).stat().st_size
+        if size > limit:
+            return root / rel, size
+    return None
+
+
+def copy_files_replacing(source: Path, files: Sequence[Path], directory: Path,
+                         texts: Mapping[str, str] | None = None) -> Path:
+    """Copy `files` (relative to `source`, keeping their sub-folders) and the small text files `texts` (name ->
+    content) into a folder written beside `directory`, then put it in `directory`'s place
+    (`replace_directory`): an interrupted copy leaves the old folder, never a half-copied one."""
+    import shutil
+    import tempfile
+
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    try:
+        for rel in files:
+            (staging / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source / rel, staging / rel)
+        for name, text in (texts or {}).items():
+            (staging / name).write_text(text)
+        replace_directory(staging, directory)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return directory
 
 

@@ -26,12 +26,10 @@ Examples:
 from __future__ import annotations
 
 import filecmp
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from cnav_sapien.fileio import atomic_write_text
+from cnav_sapien.fileio import atomic_write_text, copy_files_replacing, first_file_over
 from continual.claims import entry_name
 from continual.progress_commit import drop_progress
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
@@ -69,11 +67,9 @@ def run_files(run_dir: str | Path) -> list[Path]:
         if not (run_dir / f"stage_{k}" / "done.json").is_file():
             raise CommitError(f"{run_dir} is not a finished run: stage_{k}/done.json is missing")
         files += [Path(f"stage_{k}") / name for name in STAGE_FILES if (run_dir / f"stage_{k}" / name).is_file()]
-    for rel in files:
-        size = (run_dir / rel).stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise CommitError(f"{run_dir / rel} has {size:,} bytes, more than a committed record may "
-                              f"({MAX_FILE_BYTES:,})")
+    if (too_large := first_file_over(run_dir, files, MAX_FILE_BYTES)) is not None:
+        raise CommitError(f"{too_large[0]} has {too_large[1]:,} bytes, more than a committed record may "
+                          f"({MAX_FILE_BYTES:,})")
     return files
 
 
@@ -104,23 +100,7 @@ def commit_run(run_dir: str | Path, root: str | Path = "benchmarks", *, command:
         if not force and not _same_run(run_dir, dest):
             raise CommitError(f"{dest} holds another run (its results.json or config.json differ from "
                               f"{run_dir}'s); give --force to replace it")
-    table.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=table))
-    try:
-        for rel in files:
-            (staging / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(run_dir / rel, staging / rel)
-        (staging / COMMAND_FILE).write_text(command.strip() + "\n")
-        old = None
-        if dest.exists():
-            old = table / f".{dest.name}.replaced"
-            shutil.rmtree(old, ignore_errors=True)
-            dest.rename(old)
-        staging.rename(dest)
-        if old is not None:
-            shutil.rmtree(old)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    copy_files_replacing(run_dir, files, dest, {COMMAND_FILE: command.strip() + "\n"})
     write_index(table)
     drop_progress(root, run.split, run.preset, run_dir.name)  # its progress commit, if any, is superseded
     return dest

@@ -38,7 +38,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from cnav_sapien.fileio import replace_directory
+from cnav_sapien.fileio import copy_files_replacing, first_file_over, replace_directory
 
 IN_PROGRESS = "in-progress"
 CONFIG_FILE = "config.json"
@@ -101,11 +101,9 @@ def _progress_files(run_dir: Path, stages: int) -> list[Path]:
                 raise ProgressError(f"{path.parent} is finished but has no {name}: nothing to resume from")
             files += [p.relative_to(run_dir) for p in ([path] if path.is_file() else sorted(path.rglob("*")))
                       if p.is_file()]
-    for rel in files:
-        size = (run_dir / rel).stat().st_size
-        if size > MAX_PROGRESS_FILE_BYTES:
-            raise ProgressError(f"{run_dir / rel} has {size / 2**20:,.0f} MB, more than a progress commit may hold "
-                                f"({MAX_PROGRESS_FILE_BYTES / 2**20:.0f} MB): this run has to finish on one machine")
+    if (too_large := first_file_over(run_dir, files, MAX_PROGRESS_FILE_BYTES)) is not None:
+        raise ProgressError(f"{too_large[0]} has {too_large[1] / 2**20:,.0f} MB, more than a progress commit may "
+                            f"hold ({MAX_PROGRESS_FILE_BYTES / 2**20:.0f} MB): this run has to finish on one machine")
     return files
 
 
@@ -136,17 +134,7 @@ def commit_progress(run_dir: str | Path, root: str | Path = "benchmarks", *, com
         if finished_stages(dest) > stages:
             raise ProgressError(f"{dest} holds {finished_stages(dest)} finished stages, {run_dir} only {stages}; "
                                 "give --force to replace it")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
-    try:
-        for rel in files:
-            (staging / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(run_dir / rel, staging / rel)
-        (staging / COMMAND_FILE).write_text(command.strip() + "\n")
-        replace_directory(staging, dest)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return dest
+    return copy_files_replacing(run_dir, files, dest, {COMMAND_FILE: command.strip() + "\n"})
 
 
 def restore_progress(saved: str | Path, run_dir: str | Path) -> int:
