@@ -105,19 +105,12 @@ def replace_readme_baselines_table(readme: str, table: str) -> str:
     return replace_generated_block(readme, TABLE_BLOCK, table)
 
 
-def zero_shot_markdown(records: Sequence[Mapping[str, Any]], *, split: str, preset: str) -> str:
-    """The rows the continual results table gets for these agents (records of `split` / `preset` on eval houses):
-    SR after each stage with its 95 % interval, Avg SR (the mean of the four stage SRs, the paper's Avg) and Last
-    SR (after stage 4); '' when there is none."""
-    rows = [r for r in records if (r["split"], r["preset"], r.get("house_range", "eval")) == (split, preset, "eval")
+def zero_shot_summaries(records: Sequence[Mapping[str, Any]], *, split: str, preset: str) -> list[dict[str, Any]]:
+    """What the continual results table shows of these agents (records of `split` / `preset` on eval houses, four
+    stages): per agent its name, record, SR after each stage, Avg SR (the mean of the four stage SRs, the paper's
+    Avg) and Last SR (after stage 4). `continual.benchmark_table` formats them as rows beside the methods."""
+    return [{"name": r["name"], "record": r["record"], "stage_sr": [s["sr"] for s in r["stages"]],
+             "avg_sr": sum(s["sr"] for s in r["stages"]) / NUM_STAGES, "last_sr": r["stages"][-1]["sr"]}
+            for r in records
+            if (r["split"], r["preset"], r.get("house_range", "eval")) == (split, preset, "eval")
             and len(r["stages"]) == NUM_STAGES]
-    if not rows:
-        return ""
-    lines = ["| agent (learns nothing per stage; same episodes) | SR after stage 1 | 2 | 3 | 4 | Avg SR | Last SR |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        cells = [f"{s['sr']:.1f} ({s['sr_ci95'][0]:.1f}–{s['sr_ci95'][1]:.1f})" for s in r["stages"]]
-        avg = sum(s["sr"] for s in r["stages"]) / NUM_STAGES
-        lines.append(f"| {r['name']} (`benchmarks/baselines/{r['record']}`) | {' | '.join(cells)} | {avg:.1f} | "
-                     f"{r['stages'][-1]['sr']:.1f} |")
-    return "\n".join(lines)

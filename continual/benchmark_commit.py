@@ -148,7 +148,7 @@ def index_markdown(table: str | Path, runs: Sequence[tuple[str, RunResults, str]
         timed = [row for name, run, _ in runs if (row := timing_row(name, run)) is not None]
         if timed:
             lines += ["", "Where each run's time went (`continual.timing.run_breakdown` over its stages; README shows "
-                      "per method the run of median wall time):", "", *TIMING_HEADER, *timed]
+                      "the run of median wall time, and per method the median and range):", "", *TIMING_HEADER, *timed]
     return "\n".join(lines) + "\n"
 
 

@@ -23,12 +23,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from agents.registry import ARCHS
 from cnav_sapien.fileio import atomic_write_text
-from continual.baseline_records import zero_shot_markdown
+from continual.baseline_records import zero_shot_summaries
 from continual.claims import Claim, entry_name, evaluate_claims
 from continual.intervals import Bootstrap, Estimate, avg_statistic, format_pm, last_statistic, stage_statistic
 from continual.results import RESULTS_FILE, ResultsError, RunResults, load_results
@@ -249,11 +250,21 @@ def method_summaries(runs: Sequence[NamedRun]) -> list[dict]:
                            "sr_old": estimate(stage_statistic(k, "sr", "old")) if k else None})
         out.append({"method": entry, "label": row_label(method, ablations, stage_order), "arch": arch,
                     "split": split, "preset": preset, "stage_order": list(stage_order), "seeds": seeds,
-                    "runs": [name for name, _ in named],
+                    "runs": [name for name, _ in named], "wall_min": _wall_minutes(group),
                     **{part: {metric: estimate(STATISTICS[part](metric)) for metric in ("sr", "spl")}
                        for part in ("avg", "last")},
                     "stages": stages})
     return out
+
+
+def _wall_minutes(group: Sequence[RunResults]) -> dict | None:
+    """The wall time of the entry's runs that recorded it (`continual.timing.breakdown_of`), in minutes: median,
+    fewest, most, and how many runs; None when none did. Why a range: the grid's 2-core machines differ ~3x."""
+    walls = [b["wall_s"] / 60 for run in group if (b := breakdown_of(run)) is not None]
+    if not walls:
+        return None
+    return {"median": round(statistics.median(walls), 1), "low": round(min(walls), 1),
+            "high": round(max(walls), 1), "runs": len(walls)}
 
 
 def claims_by_arch(runs: Sequence[NamedRun], boot: Bootstrap | None = None
@@ -296,9 +307,12 @@ def claims_markdown(claims: Sequence[Claim]) -> str:
     return "\n".join(lines)
 
 
-def results_markdown(methods: Sequence[dict]) -> str:
+def results_markdown(methods: Sequence[dict], zero_shot: Sequence[Mapping] = ()) -> str:
     """One table per (split, preset, arch) of `method_summaries`: seeds, SR after each stage, old-category SR,
-    Avg and Last SR / SPL, each the mean over seeds ± its 95 % interval."""
+    Avg and Last SR / SPL, each the mean over seeds ± its 95 % interval, and a run's wall time (median and
+    range over the seeds). `zero_shot` (`continual.baseline_records.zero_shot_summaries` of the same split and
+    preset): the agents that learn nothing per stage, as rows under the methods of every table (their
+    intervals are in the baselines table)."""
     blocks = []
     tables: dict[tuple[str, str, str], list[dict]] = {}
     for m in methods:
@@ -306,15 +320,27 @@ def results_markdown(methods: Sequence[dict]) -> str:
     for (split, preset, arch), rows in tables.items():
         lines = [f"{split.upper()}-{ARCH_LABELS.get(arch, arch)}, `{preset}` preset:", "",
                  "| method | seeds | SR after each stage | old-category SR after stage 2, 3, ... | Avg SR | Avg SPL "
-                 "| Last SR | Last SPL |", "|---|---|---|---|---|---|---|---|"]
+                 "| Last SR | Last SPL | wall time per run, min (range) |", "|---|---|---|---|---|---|---|---|---|"]
         for m in rows:
+            wall = m.get("wall_min")
             lines.append(f"| {m['label']} | {', '.join(str(s) for s in m['seeds'])} "
                          f"| {' / '.join(_pm(s['sr']) for s in m['stages'])} "
                          f"| {' / '.join(_pm(s['sr_old']) for s in m['stages'][1:]) or '-'} "
                          f"| {_pm(m['avg']['sr'])} | {_pm(m['avg']['spl'])} | {_pm(m['last']['sr'])} "
-                         f"| {_pm(m['last']['spl'])} |")
+                         f"| {_pm(m['last']['spl'])} | {_wall_cell(wall)} |")
+        for z in zero_shot:
+            lines.append(f"| {z['name']}, learns nothing (`benchmarks/baselines/{z['record']}`) | - "
+                         f"| {' / '.join(f'{sr:.1f}' for sr in z['stage_sr'])} | - | {z['avg_sr']:.1f} | - "
+                         f"| {z['last_sr']:.1f} | - | - |")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
+
+
+def _wall_cell(wall: dict | None) -> str:
+    if wall is None:
+        return "-"
+    median = f"{wall['median']:.0f}"
+    return median if wall["runs"] == 1 else f"{median} ({wall['low']:.0f}–{wall['high']:.0f})"
 
 
 def run_commands(root: str | Path) -> dict[str, str]:
@@ -325,16 +351,17 @@ def run_commands(root: str | Path) -> dict[str, str]:
     return {path.parent.name: path.read_text().strip() for path in sorted(Path(root).glob(f"*/{COMMAND_FILE}"))}
 
 
-def median_timed_runs(runs: Sequence[NamedRun]) -> list[NamedRun]:
-    """Per (arch, method row) the timed run of median wall time (the lower one of an even count), in the
-    runs' order. Why one per method and not one per run: README shows what a run of each method costs; a row
-    per seed would grow README with every committed run (the folder's index, `benchmark_commit`, keeps all)."""
-    groups: dict[tuple, list[tuple[float, int]]] = {}
-    for i, (_, run) in enumerate(runs):
-        if (b := breakdown_of(run)) is not None:
-            groups.setdefault((run.split, run.preset, run.arch, run_row(run)), []).append((b["wall_s"], i))
-    chosen = {sorted(timed)[(len(timed) - 1) // 2][1] for timed in groups.values()}
-    return [runs[i] for i in sorted(chosen)]
+def median_timed_run(runs: Sequence[NamedRun]) -> list[NamedRun]:
+    """The timed run of median wall time among `runs` (the lower one of an even count), as a one-item list
+    (empty when no run recorded its timing). Why one run: README shows what a run costs and where its time
+    goes with the command that made it; the results table gives each method's median and range, and the
+    folder's index (`benchmark_commit`) every run's breakdown."""
+    timed = sorted((b["wall_s"], i) for i, (_, run) in enumerate(runs) if (b := breakdown_of(run)) is not None)
+    return [runs[timed[(len(timed) - 1) // 2][1]]] if timed else []
+
+
+def _timed(runs: Sequence[NamedRun]) -> list[NamedRun]:
+    return [(name, run) for name, run in runs if breakdown_of(run) is not None]
 
 
 def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None = None) -> str:
@@ -353,8 +380,9 @@ def timing_markdown(runs: Sequence[NamedRun], commands: Mapping[str, str] | None
 def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str = "hm3d",
                            preset: str = "small", baselines: Sequence[Mapping] = (),
                            commands: Mapping[str, str] | None = None) -> str:
-    """README's generated block for the committed runs of (split, preset) in `source`: the results tables,
-    where each run's time went (with `commands`, each run's command: `run_commands`) and the claims table;
+    """README's generated block for the committed runs of (split, preset) in `source`: the results tables (with
+    the `baselines` records' agents that learn nothing per stage as rows), where the median run's time went
+    (with `commands`, its command: `run_commands`) and the claims table;
     with no runs it says the grid is unmeasured. A run of another split or preset there is a
     `ResultsError` (a `tiny` run is never shown as a `small` result)."""
     stray = [name for name, run in runs if (run.split, run.preset) != (split, preset)]
@@ -367,20 +395,16 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
              "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds; `--resample houses` "
              "draws the evaluation houses instead, [docs/results.md](docs/results.md)); SR / SPL in %.", ""]
     if methods:
-        lines += [results_markdown(methods), ""]
+        lines += [results_markdown(methods, zero_shot_summaries(baselines, split=split, preset=preset)), ""]
     else:
         lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
                   "is every claim below.**", ""]
-    timing = timing_markdown(median_timed_runs(runs), commands)
+    timing = timing_markdown(median_timed_run(runs), commands)
     if timing:
-        lines += ["Where a run's time goes, per method its run of median wall time (printed by `run_stages.py` "
-                  "at its end and in its `report.md`; every run's in "
+        lines += [f"Where a run's time goes: the committed run of median wall time (of {len(_timed(runs))} timed; "
+                  "printed by `run_stages.py` at its end and in its `report.md`; every run's in "
                   f"[the folder's index]({source}/README.md); issue 21's target: 45 min for a run with 25 "
-                  "evaluation episodes per category), on this 2-core machine:", "", timing, ""]
-    zero_shot = zero_shot_markdown(baselines, split=split, preset=preset)
-    if zero_shot:
-        lines += ["The agents that learn nothing per stage, on the same episodes (`benchmarks/baselines/`, "
-                  "`scripts/record_baseline.py`; one seed, 95 % Wilson interval):", "", zero_shot, ""]
+                  "evaluation episodes per category), on a 2-core machine:", "", timing, ""]
     claims = [claim for _, _, claim in claims_by_arch(runs)]
     lines += ["The paper's claims (verdict by the 95 % interval of the difference the claim rests on: **holds** "
               "above 0, **fails** below, **undecided** across 0, **unmeasured** without the runs it needs; paper "

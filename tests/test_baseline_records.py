@@ -66,11 +66,22 @@ def test_readme_table_is_the_one_the_committed_records_give():
 
 
 def test_zero_shot_rows_for_the_continual_table():
-    from continual.baseline_records import zero_shot_markdown
+    """The agents that learn nothing per stage stand as rows under the methods of the continual results table:
+    SR after each stage, Avg (the mean of the four) and Last; a record of another preset gives none."""
+    from continual.baseline_records import zero_shot_summaries
+    from continual.benchmark_table import results_markdown
 
     wins = {"bed": 4, "chair": 2, "plant": 0, "toilet": 1, "tv_monitor": 3, "sofa": 2}
     summary = {**baseline_summary(evaluation(wins), name="frontier", setting="s"), "record": "frontier_small"}
-    table = zero_shot_markdown([summary], split="hm3d", preset="small")
+    rows = zero_shot_summaries([summary], split="hm3d", preset="small")
     srs = [r["sr"] for r in summary["stages"]]
-    assert f"| {sum(srs) / 4:.1f} | {srs[-1]:.1f} |" in table.splitlines()[-1]  # Avg over stages, Last
-    assert zero_shot_markdown([summary], split="hm3d", preset="tiny") == ""  # another preset: no row
+    assert rows == [{"name": "frontier", "record": "frontier_small", "stage_sr": srs, "avg_sr": sum(srs) / 4,
+                     "last_sr": srs[-1]}]
+    assert zero_shot_summaries([summary], split="hm3d", preset="tiny") == []  # another preset: no row
+    method = {"method": "finetune", "label": "Finetuning", "arch": "bev", "split": "hm3d", "preset": "small",
+              "seeds": [0], "wall_min": None, "stages": [{"sr": None, "sr_old": None}] * 4,
+              "avg": {"sr": None, "spl": None}, "last": {"sr": None, "spl": None}}
+    table = results_markdown([method], rows).splitlines()
+    stage_cells = " / ".join(f"{sr:.1f}" for sr in srs)
+    assert table[-1] == (f"| frontier, learns nothing (`benchmarks/baselines/frontier_small`) | - | {stage_cells} "
+                         f"| - | {sum(srs) / 4:.1f} | - | {srs[-1]:.1f} | - | - |")

@@ -271,18 +271,29 @@ def _timed(method: str, seed: int, train_s: float) -> RunResults:
     return run
 
 
-def test_readme_times_one_run_per_method_the_median_and_the_index_every_run(tmp_path):
-    """README's timing shows per method the run of median wall time (its rows do not grow with the seeds);
-    the benchmark folder's index keeps every run's row."""
+def test_readme_times_the_median_run_per_method_the_range_and_the_index_every_run(tmp_path):
+    """README's results table gives each method's wall time (median and range over its timed runs) and its
+    timing block the breakdown of the one run of median wall time with its command (README does not grow with
+    the runs); the benchmark folder's index keeps every run's row."""
+    # wall time: 4 stages x (train_s + 60 s): ft 24.0 / 10.7 / 17.3 min, rp 7.3 / 8.7 min
     named = [("ft0", _timed("finetune", 0, 300.0)), ("ft1", _timed("finetune", 1, 100.0)),
              ("ft2", _timed("finetune", 2, 200.0)), ("rp0", _timed("replay", 0, 50.0)),
              ("rp1", _timed("replay", 1, 70.0)), ("old", make_run("cnav", 0.0))]  # "old": no timing recorded
-    from continual.benchmark_table import median_timed_runs
+    from continual.benchmark_table import median_timed_run
 
-    assert [name for name, _ in median_timed_runs(named)] == ["ft2", "rp0"]  # 200 of 100/200/300; lower of two
-    block = readme_benchmark_block(named, "benchmarks/hm3d-small", commands={"ft2": "cmd-ft2", "ft0": "cmd-ft0"})
-    assert "| `ft2` | 17.3 min |" in block and "`ft0`" not in block and "`ft1`" not in block
-    assert "- `ft2`: `cmd-ft2`" in block and "cmd-ft0" not in block
+    assert [name for name, _ in median_timed_run(named)] == ["ft1"]  # 10.7 of 7.3 / 8.7 / 10.7 / 17.3 / 24.0
+    assert [name for name, _ in median_timed_run(named[3:5])] == ["rp0"]  # the lower of two
+    assert median_timed_run([named[-1]]) == []
+    summaries = {m["method"]: m["wall_min"] for m in method_summaries(named)}
+    assert summaries["finetune"] == {"median": 17.3, "low": 10.7, "high": 24.0, "runs": 3}
+    assert summaries["replay"] == {"median": 8.0, "low": 7.3, "high": 8.7, "runs": 2} and summaries["cnav"] is None
+    block = readme_benchmark_block(named, "benchmarks/hm3d-small", commands={"ft1": "cmd-ft1", "ft0": "cmd-ft0"})
+    assert "| 17 (11–24) |" in block.split("| Finetuning |")[1].splitlines()[0]
+    assert "| 8 (7–9) |" in block.split("| DP |")[1].splitlines()[0]
+    assert block.split("| C-Nav |")[1].splitlines()[0].endswith("| - |")
+    assert "(of 5 timed;" in block
+    assert "| `ft1` | 10.7 min |" in block and "| `ft0` |" not in block and "| `ft2` |" not in block
+    assert "- `ft1`: `cmd-ft1`" in block and "cmd-ft0" not in block
     for name, run in named:
         save_results(tmp_path / "hm3d-small" / name / "results.json", run)
     timing = index_markdown(tmp_path / "hm3d-small").split("Where each run's time went")[1]
