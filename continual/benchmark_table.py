@@ -356,11 +356,12 @@ def median_timed_run(runs: Sequence[NamedRun]) -> list[NamedRun]:
     (empty when no run recorded its timing). Why one run: README shows what a run costs and where its time
     goes with the command that made it; the results table gives each method's median and range, and the
     folder's index (`benchmark_commit`) every run's breakdown."""
-    timed = sorted((b["wall_s"], i) for i, (_, run) in enumerate(runs) if (b := breakdown_of(run)) is not None)
-    return [runs[timed[(len(timed) - 1) // 2][1]]] if timed else []
+    timed = sorted(_timed(runs), key=lambda named: breakdown_of(named[1])["wall_s"])
+    return [timed[(len(timed) - 1) // 2]] if timed else []
 
 
 def _timed(runs: Sequence[NamedRun]) -> list[NamedRun]:
+    """The runs that recorded their timing (`continual.timing.breakdown_of`), in their order."""
     return [(name, run) for name, run in runs if breakdown_of(run) is not None]
 
 
