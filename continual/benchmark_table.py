@@ -382,8 +382,9 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
                            preset: str = "small", baselines: Sequence[Mapping] = (),
                            commands: Mapping[str, str] | None = None) -> str:
     """README's generated block for the committed runs of (split, preset) in `source`: the results tables (with
-    the `baselines` records' agents that learn nothing per stage as rows), where the median run's time went
-    (with `commands`, its command: `run_commands`) and the claims table;
+    the `baselines` records' agents that learn nothing per stage as rows), the figure of the same numbers
+    (`continual.benchmark_plot`, drawn into `source` by `benchmark_table.py --write-readme`), where the median
+    run's time went (with `commands`, its command: `run_commands`) and the claims table;
     with no runs it says the grid is unmeasured. A run of another split or preset there is a
     `ResultsError` (a `tiny` run is never shown as a `small` result)."""
     stray = [name for name, run in runs if (run.split, run.preset) != (split, preset)]
@@ -396,7 +397,11 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
              "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds; `--resample houses` "
              "draws the evaluation houses instead, [docs/results.md](docs/results.md)); SR / SPL in %.", ""]
     if methods:
-        lines += [results_markdown(methods, zero_shot_summaries(baselines, split=split, preset=preset)), ""]
+        from continual.benchmark_plot import BENCHMARK_PNG
+
+        lines += [results_markdown(methods, zero_shot_summaries(baselines, split=split, preset=preset)), "",
+                  f"![SR after each stage per method, on all and on old categories, mean over seeds with 95 % "
+                  f"intervals]({source}/{BENCHMARK_PNG})", ""]
     else:
         lines += [f"**No run is committed under `{source}/` yet: the {split} `{preset}` grid is unmeasured, and so "
                   "is every claim below.**", ""]

@@ -17,7 +17,8 @@ and per-stage SR / SPL], "claims": [each with its verdict, the difference and in
 paper's value and which methods are present or missing]} and writes nothing; a folder without finished runs
 gives no methods and every claim "unmeasured". --write-readme replaces README's block between the
 continual-benchmark markers with the results and claims tables of the (split, preset) folder
-(`benchmarks/hm3d-small`: hm3d, small); tests/test_benchmark_claims.py checks that README is current.
+(`benchmarks/hm3d-small`: hm3d, small) and draws the same numbers into `<runs>/sr_per_stage.png`
+(`continual.benchmark_plot`); tests/test_benchmark_claims.py checks that README and the figure are current.
 """
 
 from __future__ import annotations
@@ -92,6 +93,13 @@ def main(args: Args) -> None:
         args.readme.write_text(replace_generated_block(args.readme.read_text(), README_BLOCK, block))
         print(block)
         print(f"written: {args.readme}")
+        if named:
+            from continual.baseline_records import zero_shot_summaries
+            from continual.benchmark_plot import BENCHMARK_PNG, plot_benchmark
+            from continual.benchmark_table import method_summaries
+
+            zero_shot = zero_shot_summaries(baselines, split=split, preset=preset)
+            print(f"written: {plot_benchmark(method_summaries(named), args.runs / BENCHMARK_PNG, zero_shot)}")
         return
     results = [run for _, run in named]
     if not results:

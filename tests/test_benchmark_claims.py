@@ -233,6 +233,36 @@ def test_readme_block_is_the_generated_one():
         "benchmarks/hm3d-small --write-readme")
 
 
+def test_committed_figure_is_current():
+    """README shows benchmarks/hm3d-small/sr_per_stage.png: it must be drawn from the committed runs as they are."""
+    from continual.baseline_records import read_baseline_records, zero_shot_summaries
+    from continual.benchmark_plot import BENCHMARK_PNG, figure_digest, summaries_digest
+
+    source = ROOT / "benchmarks" / "hm3d-small"
+    zero_shot = zero_shot_summaries(read_baseline_records(ROOT / "benchmarks" / "baselines"), split="hm3d",
+                                    preset="small")
+    assert figure_digest(source / BENCHMARK_PNG) == summaries_digest(method_summaries(find_runs(source)), zero_shot), (
+        "benchmarks/hm3d-small/sr_per_stage.png is stale: python scripts/benchmark_table.py --runs "
+        "benchmarks/hm3d-small --write-readme")
+
+
+def test_figure_carries_the_digest_of_what_it_draws(tmp_path, named):
+    from continual.benchmark_plot import figure_digest, plot_benchmark, summaries_digest
+
+    methods = method_summaries(named)
+    zero_shot = [{"name": "frontier", "record": "frontier_small", "stage_sr": [30.0, 25.0, 20.0, 15.0]}]
+    path = plot_benchmark(methods, tmp_path / "sr.png", zero_shot)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert figure_digest(path) == summaries_digest(methods, zero_shot) != summaries_digest(methods)
+    fewer = method_summaries(named[:-1])
+    assert summaries_digest(fewer, zero_shot) != summaries_digest(methods, zero_shot)
+    plot_benchmark(fewer, path)  # redrawn in place
+    assert figure_digest(path) == summaries_digest(fewer)
+    with pytest.raises(ValueError, match="no method summaries"):
+        plot_benchmark([], tmp_path / "empty.png")
+    assert not (tmp_path / "empty.png").exists()
+
+
 def test_committed_benchmark_index_is_current():
     table = ROOT / "benchmarks" / "hm3d-small"
     assert (table / "README.md").read_text() == index_markdown(table), (
