@@ -35,10 +35,9 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from pathlib import Path
 
-from cnav_sapien.fileio import copy_files_replacing, first_file_over, replace_directory
+from cnav_sapien.fileio import copy_files_replacing, first_file_over
 
 IN_PROGRESS = "in-progress"
 CONFIG_FILE = "config.json"
@@ -153,12 +152,9 @@ def restore_progress(saved: str | Path, run_dir: str | Path) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     shutil.copy2(saved / CONFIG_FILE, run_dir / CONFIG_FILE)
     for k in range(1, kept + 1):
-        staging = Path(tempfile.mkdtemp(prefix=f".stage_{k}.", dir=run_dir))
-        try:
-            shutil.copytree(saved / f"stage_{k}", staging, dirs_exist_ok=True)
-            replace_directory(staging, run_dir / f"stage_{k}")
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
+        stage = saved / f"stage_{k}"
+        copy_files_replacing(stage, sorted(p.relative_to(stage) for p in stage.rglob("*") if p.is_file()),
+                             run_dir / f"stage_{k}")
     return kept
 
 
