@@ -20,10 +20,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from cnav_sapien.fileio import atomic_write_bytes
+from continual.benchmark_table import ARCH_LABELS, method_tables
+from continual.report import method_colours
 
 BENCHMARK_PNG = "sr_per_stage.png"  # written into the benchmark folder by benchmark_table.py --write-readme
 DIGEST_KEY = "cnav-benchmark-digest"  # PNG text chunk holding `summaries_digest` of the plotted numbers
@@ -53,13 +54,6 @@ def figure_digest(path: str | Path) -> str | None:
         return image.text.get(DIGEST_KEY)
 
 
-def _tables(methods: Sequence[Mapping]) -> dict[tuple[str, str, str], list[Mapping]]:
-    tables: dict[tuple[str, str, str], list[Mapping]] = {}
-    for m in methods:
-        tables.setdefault((m["split"], m["preset"], m["arch"]), []).append(m)
-    return tables
-
-
 def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequence[Mapping] = ()) -> Path:
     """One row of two panels per (split, preset, arch): SR after each stage on all seen categories and on the
     old ones, a line per method through its mean over seeds with the 95 % interval as error bars (methods
@@ -68,12 +62,8 @@ def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequ
     floor a continual method has to clear. Needs at least one method."""
     if not methods:
         raise ValueError("plot_benchmark: no method summaries to plot (no finished run)")
-    from continual.benchmark_table import ARCH_LABELS
-
-    tables = _tables(methods)
-    labels = list(dict.fromkeys(m["label"] for m in methods))
-    palette = colormaps["tab10" if len(labels) <= 10 else "tab20"]
-    colours = {label: palette(i % palette.N) for i, label in enumerate(labels)}
+    tables = method_tables(methods)
+    colours = method_colours(list(dict.fromkeys(m["label"] for m in methods)))
     fig = Figure(figsize=(11.0, 3.8 * len(tables) + 0.9))
     axes = fig.subplots(len(tables), len(PANELS), squeeze=False)
     for row, ((split, preset, arch), rows) in zip(axes, tables.items(), strict=True):

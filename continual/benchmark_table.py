@@ -307,6 +307,15 @@ def claims_markdown(claims: Sequence[Claim]) -> str:
     return "\n".join(lines)
 
 
+def method_tables(methods: Sequence[Mapping]) -> dict[tuple[str, str, str], list[Mapping]]:
+    """`method_summaries` grouped by (split, preset, arch), in their order: one results table (or figure row)
+    each."""
+    tables: dict[tuple[str, str, str], list[Mapping]] = {}
+    for m in methods:
+        tables.setdefault((m["split"], m["preset"], m["arch"]), []).append(m)
+    return tables
+
+
 def results_markdown(methods: Sequence[dict], zero_shot: Sequence[Mapping] = ()) -> str:
     """One table per (split, preset, arch) of `method_summaries`: seeds, SR after each stage, old-category SR,
     Avg and Last SR / SPL, each the mean over seeds ± its 95 % interval, and a run's wall time (median and
@@ -314,10 +323,7 @@ def results_markdown(methods: Sequence[dict], zero_shot: Sequence[Mapping] = ())
     preset): the agents that learn nothing per stage, as rows under the methods of every table (their
     intervals are in the baselines table)."""
     blocks = []
-    tables: dict[tuple[str, str, str], list[dict]] = {}
-    for m in methods:
-        tables.setdefault((m["split"], m["preset"], m["arch"]), []).append(m)
-    for (split, preset, arch), rows in tables.items():
+    for (split, preset, arch), rows in method_tables(methods).items():
         lines = [f"{split.upper()}-{ARCH_LABELS.get(arch, arch)}, `{preset}` preset:", "",
                  "| method | seeds | SR after each stage | old-category SR after stage 2, 3, ... | Avg SR | Avg SPL "
                  "| Last SR | Last SPL | wall time per run, min (range) |", "|---|---|---|---|---|---|---|---|---|"]

@@ -118,7 +118,9 @@ def _panels(runs: Sequence[RunResults]) -> dict[tuple[str, str], list[_Curve]]:
     return {key: [_Curve(grouped[key][row]) for row in sorted(grouped[key])] for key in order}
 
 
-def _colours(labels: Sequence[str]) -> dict[str, tuple]:
+def method_colours(labels: Sequence[str]) -> dict[str, tuple]:
+    """One colour per method label, in order (tab10, tab20 past ten): the same method keeps its colour across a
+    comparison's panels."""
     palette = colormaps["tab10" if len(labels) <= 10 else "tab20"]
     return {label: palette(i % palette.N) for i, label in enumerate(labels)}
 
@@ -143,7 +145,7 @@ def plot_sr_spl(runs: Sequence[RunResults], path: str | Path) -> Path:
     panels = _panels(runs)
     bootstrap = Bootstrap()
     labels = list(dict.fromkeys(c.label for curves in panels.values() for c in curves))
-    colours = _colours(labels)
+    colours = method_colours(labels)
     cols = min(len(panels), 4)
     rows = -(-len(panels) // cols)
     fig = Figure(figsize=(4.2 * cols, 3.4 * rows + 0.6))
