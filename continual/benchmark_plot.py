@@ -29,6 +29,7 @@ from continual.report import method_colours
 BENCHMARK_PNG = "sr_per_stage.png"  # written into the benchmark folder by benchmark_table.py --write-readme
 DIGEST_KEY = "cnav-benchmark-digest"  # PNG text chunk holding `summaries_digest` of the plotted numbers
 DPI = 110
+ZERO_SHOT_DASHES = ("--", ":", "-.")  # one line style per agent that learns nothing (grey)
 PANELS = (("sr", "SR on all categories seen so far"), ("sr_old", "SR on the old categories"))
 
 
@@ -54,6 +55,11 @@ def figure_digest(path: str | Path) -> str | None:
         return image.text.get(DIGEST_KEY)
 
 
+def _bounds(estimate: Mapping) -> tuple[float, float]:
+    """An estimate's 95 % interval, or its mean twice where it has none (a single episode)."""
+    return tuple(estimate["interval"]) if estimate["interval"] else (estimate["mean"], estimate["mean"])
+
+
 def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequence[Mapping] = ()) -> Path:
     """One row of two panels per (split, preset, arch): SR after each stage on all seen categories and on the
     old ones, a line per method through its mean over seeds with the 95 % interval as error bars (methods
@@ -67,8 +73,8 @@ def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequ
     fig = Figure(figsize=(11.0, 3.8 * len(tables) + 0.9))
     axes = fig.subplots(len(tables), len(PANELS), squeeze=False)
     for row, ((split, preset, arch), rows) in zip(axes, tables.items(), strict=True):
-        highs = [e["interval"][1] if e["interval"] else e["mean"] for m in rows for s in m["stages"]
-                 for e in (s.get(key) for key, _ in PANELS) if e is not None]
+        highs = [_bounds(e)[1] for m in rows for s in m["stages"] for e in (s.get(key) for key, _ in PANELS)
+                 if e is not None]
         highs += [sr for z in zero_shot for sr in z["stage_sr"]]
         top = min(100, 10 * int(np.ceil((max(highs, default=50.0) + 5) / 10)))
         shifts = np.linspace(-0.18, 0.18, len(rows)) if len(rows) > 1 else np.zeros(1)
@@ -79,13 +85,13 @@ def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequ
                     continue
                 x = np.array([k for k, _ in points], dtype=float) + shift
                 mean = np.array([e["mean"] for _, e in points])
-                low = np.array([e["interval"][0] if e["interval"] else e["mean"] for _, e in points])
-                high = np.array([e["interval"][1] if e["interval"] else e["mean"] for _, e in points])
+                low, high = np.array([_bounds(e) for _, e in points]).T
                 ax.errorbar(x, mean, yerr=np.vstack([mean - low, high - mean]), fmt="-o", markersize=4, lw=1.5,
                             elinewidth=1, capsize=2, color=colours[m["label"]],
                             label=f"{m['label']} ({len(m['seeds'])} seed{'s' if len(m['seeds']) != 1 else ''})")
-            for z, dash in zip(zero_shot if key == "sr" else (), ("--", ":", "-."), strict=False):
-                ax.plot(range(1, len(z["stage_sr"]) + 1), z["stage_sr"], dash, color="grey", lw=1.2,
+            for i, z in enumerate(zero_shot if key == "sr" else ()):
+                ax.plot(range(1, len(z["stage_sr"]) + 1), z["stage_sr"], ZERO_SHOT_DASHES[i % len(ZERO_SHOT_DASHES)],
+                        color="grey", lw=1.2,
                         label=f"{z['name']}, learns nothing")
             stages = sorted({k for m in rows for k in range(1, len(m["stages"]) + 1)})
             ax.set_xticks(stages, [f"Stage {k}" for k in stages])
