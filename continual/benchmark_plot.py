@@ -91,8 +91,7 @@ def plot_benchmark(methods: Sequence[Mapping], path: str | Path, zero_shot: Sequ
                             label=f"{m['label']} ({len(m['seeds'])} seed{'s' if len(m['seeds']) != 1 else ''})")
             for i, z in enumerate(zero_shot if key == "sr" else ()):
                 ax.plot(range(1, len(z["stage_sr"]) + 1), z["stage_sr"], ZERO_SHOT_DASHES[i % len(ZERO_SHOT_DASHES)],
-                        color="grey", lw=1.2,
-                        label=f"{z['name']}, learns nothing")
+                        color="grey", lw=1.2, label=f"{z['name']}, learns nothing")
             stages = sorted({k for m in rows for k in range(1, len(m["stages"]) + 1)})
             ax.set_xticks(stages, [f"Stage {k}" for k in stages])
             ax.set_title(f"{split.upper()}-{ARCH_LABELS.get(arch, arch)}, {preset}: {title}", fontsize=10)
