@@ -23,10 +23,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from cnav_sapien.fileio import atomic_write_bytes
-from continual.benchmark_table import ARCH_LABELS, method_tables
+from continual.benchmark_table import ARCH_LABELS, BENCHMARK_PNG, method_tables
 from continual.report import method_colours
 
-BENCHMARK_PNG = "sr_per_stage.png"  # written into the benchmark folder by benchmark_table.py --write-readme
 DIGEST_KEY = "cnav-benchmark-digest"  # PNG text chunk holding `summaries_digest` of the plotted numbers
 DPI = 110
 ZERO_SHOT_DASHES = ("--", ":", "-.")  # one line style per agent that learns nothing (grey)

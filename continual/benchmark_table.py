@@ -178,6 +178,9 @@ def find_results(root: str | Path) -> list[RunResults]:
 
 
 # ---- the committed benchmark: methods with their seeds, the paper's claims, README's block -----------------
+# the figure `benchmark_plot.plot_benchmark` draws into a benchmark folder and README's block shows; named here,
+# beside the block, so that the table module never imports the plotting one (which imports it)
+BENCHMARK_PNG = "sr_per_stage.png"
 README_BLOCK = "continual-benchmark"
 """README's markers: <!-- continual-benchmark:start --> ... <!-- continual-benchmark:end -->"""
 NamedRun = tuple[str, RunResults]
@@ -403,8 +406,6 @@ def readme_benchmark_block(runs: Sequence[NamedRun], source: str, *, split: str 
              "mean over seeds ± 95 % interval (bootstrap over evaluation episodes and seeds; `--resample houses` "
              "draws the evaluation houses instead, [docs/results.md](docs/results.md)); SR / SPL in %.", ""]
     if methods:
-        from continual.benchmark_plot import BENCHMARK_PNG
-
         lines += [results_markdown(methods, zero_shot_summaries(baselines, split=split, preset=preset)), "",
                   f"![SR after each stage per method, on all and on old categories, mean over seeds with 95 % "
                   f"intervals]({source}/{BENCHMARK_PNG})", ""]

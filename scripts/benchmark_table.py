@@ -58,6 +58,7 @@ def main(args: Args) -> None:
     import json
 
     from continual.benchmark_table import (
+        BENCHMARK_PNG,
         README_BLOCK,
         benchmark_document,
         benchmark_table,
@@ -95,7 +96,7 @@ def main(args: Args) -> None:
         print(f"written: {args.readme}")
         if named:
             from continual.baseline_records import zero_shot_summaries
-            from continual.benchmark_plot import BENCHMARK_PNG, plot_benchmark
+            from continual.benchmark_plot import plot_benchmark
             from continual.benchmark_table import method_summaries
 
             zero_shot = zero_shot_summaries(baselines, split=split, preset=preset)

@@ -236,7 +236,8 @@ def test_readme_block_is_the_generated_one():
 def test_committed_figure_is_current():
     """README shows benchmarks/hm3d-small/sr_per_stage.png: it must be drawn from the committed runs as they are."""
     from continual.baseline_records import read_baseline_records, zero_shot_summaries
-    from continual.benchmark_plot import BENCHMARK_PNG, figure_digest, summaries_digest
+    from continual.benchmark_plot import figure_digest, summaries_digest
+    from continual.benchmark_table import BENCHMARK_PNG
 
     source = ROOT / "benchmarks" / "hm3d-small"
     zero_shot = zero_shot_summaries(read_baseline_records(ROOT / "benchmarks" / "baselines"), split="hm3d",
