@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from cnav_sapien.fileio import atomic_write_bytes
-from continual.benchmark_table import ARCH_LABELS, BENCHMARK_PNG, method_tables
+from continual.benchmark_table import ARCH_LABELS, method_tables
 from continual.report import method_colours
 
 DIGEST_KEY = "cnav-benchmark-digest"  # PNG text chunk holding `summaries_digest` of the plotted numbers
