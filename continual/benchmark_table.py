@@ -207,7 +207,9 @@ def episode_houses(root: str | Path) -> dict[str, int]:
 
 
 def _estimate_json(e: Estimate | None) -> dict | None:
-    return None if e is None else {"mean": round(e.value, 2), "interval": e.ci}
+    """The mean unrounded: the tables round it once, as the claims' text does (a mean rounded to 2 decimals
+    first, 26.049999 -> 26.05, printed 26.1 where the claims table printed 26.0)."""
+    return None if e is None else {"mean": e.value, "interval": e.ci}
 
 
 def method_summaries(runs: Sequence[NamedRun]) -> list[dict]:

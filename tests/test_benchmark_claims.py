@@ -360,3 +360,22 @@ def test_resample_houses_prints_the_claims_with_the_houses_drawn(tmp_path):
     bad.write_text(json.dumps({"episodes": episodes}))
     with pytest.raises(ResultsError, match="elsewhere in house"):
         episode_houses(tmp_path / "runs")
+
+
+def test_the_tables_and_the_claims_print_one_avg_sr_alike():
+    """README shows a method's Avg SR twice (results table, claims table): both round the same unrounded mean once.
+    The committed cnav:no_kd seed 0 has Avg SR 26.049999…: rounded to 2 decimals first it read 26.1 in one table
+    and 26.0 in the other."""
+    from continual.intervals import format_pm
+
+    runs = find_runs(ROOT / "benchmarks" / "hm3d-small")
+    avg = {(m["arch"], m["method"]): format_pm(m["avg"]["sr"]["mean"], m["avg"]["sr"]["interval"])
+           for m in method_summaries(runs)}
+    checked = 0
+    for _, _, claim in claims_by_arch(runs):
+        for label, estimate in claim.quantities.items():
+            method, _, what = label.partition(" ")
+            if what == "Avg SR":
+                assert avg[(claim.arch, method)] == format_pm(estimate.value, estimate.ci), label
+                checked += 1
+    assert checked >= 5
