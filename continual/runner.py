@@ -47,6 +47,7 @@ from cnav_sapien.constants import constants_as_dict
 from cnav_sapien.fileio import atomic_write_bytes, file_sha256
 from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
+from cnav_sapien.versions import environment
 
 from .progress_commit import CHECKPOINT, finished_stages
 from .report import write_report
@@ -196,7 +197,7 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     elif create:
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_json(config_path, {"identity": cfg.identity(), "constants": run_constants(),
-                                  "backbones_id": backbones_id})
+                                  "backbones_id": backbones_id, "environment": environment()})
     return run_dir
 
 
@@ -371,7 +372,7 @@ def save_stage(stage_dir: Path, policy, strategy, result: dict, evaluation: dict
     strategy.save(stage_dir / "strategy")
     _write_json(stage_dir / "result.json", result)
     _write_json(stage_dir / "evaluation.json", evaluation)
-    _write_json(stage_dir / "done.json", done)
+    _write_json(stage_dir / "done.json", {**done, "environment": environment()})
 
 
 FIRST_STAGE_FREE_FIELDS = ("method", "ablations")

@@ -168,6 +168,21 @@ def test_config_json_records_identity(finished_run):
     assert stored["identity"]["arch"] == "transformer" and stored["constants"]["paper"]["lambda_kd"] == 5.0
 
 
+def test_config_and_each_finished_stage_record_the_libraries(finished_run):
+    """config.json records the environment the run started on, each stage's done.json the one that trained it
+    (a resumed run's stages may come from different machines)."""
+    import importlib.metadata
+
+    cfg, _, _ = finished_run
+    run_dir = tmp_run_dir(cfg)
+    records = [json.loads((run_dir / "config.json").read_text())["environment"]]
+    records += [json.loads((run_dir / f"stage_{k}" / "done.json").read_text())["environment"] for k in (1, 2, 3, 4)]
+    for record in records:
+        assert record["packages"]["torch"] == importlib.metadata.version("torch")
+        assert record["packages"]["mani-skill"] == importlib.metadata.version("mani-skill")
+        assert record["cpus"] >= 1 and record["python"].count(".") == 2
+
+
 def test_benchmark_method_entries_carry_ablations():
     from continual.benchmark import parse_method
 

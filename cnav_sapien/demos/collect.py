@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import gc
 import hashlib
-import importlib.metadata
 import json
 import os
 import tempfile
@@ -44,6 +43,7 @@ from ..fileio import directory_lock
 from ..presets import PresetError, get_preset
 from ..splits import NUM_STAGES, SplitError, check_split, check_stage
 from ..torchrl_env import INFO_KEYS, make_torchrl_env
+from ..versions import package_versions
 from .store import DEMOS_VERSION, NEXT_KEYS, DemoError, StageStore, check_preset_dir, demos_root, preset_dir, stage_dir
 
 NOISE_ACTIONS = (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)
@@ -137,8 +137,7 @@ def demo_content_version() -> dict:
 
 
 def code_version() -> dict:
-    versions = {name: importlib.metadata.version(name) for name in ("cnav-sapien", "torchrl", "mani-skill", "sapien")}
-    return {"demos": DEMOS_VERSION, **versions}
+    return {"demos": DEMOS_VERSION, **package_versions(("cnav-sapien", "torchrl", "mani-skill", "sapien"))}
 
 
 def check_collect_args(split: str, preset: str, stages: Sequence[int], workers: int, noise: float,
