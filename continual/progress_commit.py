@@ -5,7 +5,8 @@ run takes 70-95 min after ~50 min of demonstrations and encoding on a fresh mach
 starts second never finishes there, and without this its finished stages (25-30 min each) are lost with the
 machine (twice in this project's grid). A progress commit keeps what `continual.runner.run_stages` needs to
 resume after the last finished stage, and the grid (`run_benchmark.py --committed benchmarks/<split>-<preset>`)
-restores it into `runs/` on the next machine, which then only collects the demonstrations again.
+restores it into `runs/` on the next machine, which then collects again only the demonstrations its method
+reads (the unfinished stages', and the finished ones' for replay and joint: `Strategy.needs_finished_stage_data`).
 
 A progress folder, `<root>/in-progress/<split>-<preset>/<run>/`, holds:
 

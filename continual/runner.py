@@ -201,23 +201,33 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     return run_dir
 
 
-def raw_replay_bytes(cfg: RunConfig, stages_data: list[FeatureStageData | None], image_size: int,
+def demonstration_summary(data: FeatureStageData | None) -> dict[str, dict[str, float]] | None:
+    """Per category (its index as a string) the number of a stage's demonstrations and their mean length:
+    all that the raw-replay reference (`raw_replay_bytes`) reads of a stage's data. Each finished stage
+    records it in `done.json`, so a resumed run reports the reference without loading the finished stages'
+    demonstrations again (`Strategy.needs_finished_stage_data`). None for a stage whose data was not loaded."""
+    if data is None:
+        return None
+    lengths: dict[int, list[int]] = {}
+    for t in data.cache.trajectories:
+        lengths.setdefault(int(t["category"]), []).append(int(t["length"]))
+    return {str(c): {"trajectories": len(ls), "mean_length": sum(ls) / len(ls)} for c, ls in sorted(lengths.items())}
+
+
+def raw_replay_bytes(summaries: list[dict[str, dict[str, float]] | None], image_size: int,
                      per_category: int) -> int:
     """Bytes that raw-trajectory replay of `per_category` trajectories per seen category would store
     (RGB uint8 + depth float32 per frame, plus the small per-step keys), from the demos' mean lengths of the
-    stages whose demonstrations the run loaded (a method that keeps no data skips a given stage 1's: then the
-    reference covers stages 2-4 only; the methods that compare against it, replay and cnav, load them all)."""
+    stages whose demonstrations the run loaded (`demonstration_summary`; a method that keeps no data skips a
+    given stage 1's: then the reference covers stages 2-4 only; the methods that compare against it, replay
+    and cnav, load them all)."""
     frame = image_size * image_size * 3 + image_size * image_size * 4 + 64
     total = 0
-    for data in stages_data:
-        if data is None:  # a stage whose demonstrations the run never loaded (`needs_untrained_stage_data`)
+    for summary in summaries:
+        if summary is None:  # a stage whose demonstrations the run never loaded (`needs_untrained_stage_data`)
             continue
-        lengths: dict[int, list[int]] = {}
-        for t in data.cache.trajectories:
-            lengths.setdefault(t["category"], []).append(t["length"])
-        for ls in lengths.values():
-            mean = sum(ls) / len(ls)
-            total += int(min(per_category, len(ls)) * mean * frame)
+        for entry in summary.values():
+            total += int(min(per_category, entry["trajectories"]) * entry["mean_length"] * frame)
     return total
 
 
@@ -246,7 +256,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     strategy = make_strategy(cfg.method, ablations=cfg.ablations, arch=cfg.arch, seed=cfg.seed,
                              **_strategy_options(cfg, preset))
     stage_results: list[dict] = []
-    stages_data: list[FeatureStageData] = []
+    stages_data: list[FeatureStageData | None] = []
+    summaries: list[dict | None] = []  # `demonstration_summary` per stage, for the raw-replay reference
     seen: list[str] = []
     resume_from: Path | None = None  # the last finished stage so far: its policy and strategy continue the run
     for k, stage in enumerate(cfg.stage_order):
@@ -257,16 +268,24 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         # a given or adopted stage 1 is never trained, finished or not: a resumed run skips its demonstrations
         # as the first start did (else a resume of a finetune run collects 1,200 trajectories nobody reads)
         untrained = k == 0 and (first_policy is not None or bool(cfg.first_stage_from))
+        finished = _read_done(stage_dir)
         if untrained and not strategy.needs_untrained_stage_data():
             data = None  # nothing reads this stage's demonstrations: not collected, not encoded
             print(f"stage {k + 1} ({stage}) is not trained and {cfg.method} keeps no data: its demonstrations "
                   "are not loaded")
-        else:
+        elif (finished is not None and "demonstrations" in finished
+              and not strategy.needs_finished_stage_data()):
+            data = None  # finished before: the run continues from its checkpoint, which needs none of them
+            print(f"stage {k + 1} ({stage}) is finished and {cfg.method} continues from its checkpoint: its "
+                  "demonstrations are not loaded again")
+        else:  # (a done.json from before the summary was recorded: loaded, as then)
             data = stage_features(cfg, stage, backbones)
             data.previous = [d for d in stages_data if d is not None]
         data_seconds = time.perf_counter() - t_data
         stages_data.append(data)
-        if (stage_dir / "done.json").exists():
+        summaries.append(finished["demonstrations"] if data is None and finished is not None
+                         and "demonstrations" in finished else demonstration_summary(data))
+        if finished is not None:
             stage_results.append(json.loads((stage_dir / "result.json").read_text()))
             resume_from = stage_dir
             print(f"stage {k + 1} ({stage}: {', '.join(new)}) already done; resuming after it")
@@ -278,12 +297,12 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         if k == 0 and cfg.first_stage_from:
             policy, result = adopt_first_stage(cfg, Path(cfg.first_stage_from), strategy, data, stage_dir,
                                                backbone_id(backbones), given_policy=first_policy,
-                                               data_seconds=data_seconds)
+                                               data_seconds=data_seconds, demonstrations=summaries[-1])
             stage_results.append(result)
             print(f"stage 1 ({stage}: {', '.join(new)}) adopted from {cfg.first_stage_from}: SR {result['sr']:.1f}")
             continue
         t0 = time.perf_counter()
-        done = {"stage": stage, "index": k + 1}
+        done = {"stage": stage, "index": k + 1, "demonstrations": summaries[-1]}
         given = k == 0 and first_policy is not None
         if given:  # stage 1 is the given checkpoint: the strategy's hooks run on it (buffers, memories), no training
             policy = first_policy
@@ -318,7 +337,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     if resume_from is not None:  # every stage was finished before this call: the last one's strategy reports
         policy, strategy = load_finished_stage(resume_from, cfg.arch)
     memory = strategy.memory_report()
-    memory["raw_replay_bytes"] = raw_replay_bytes(cfg, stages_data, preset.image_size, _per_category(cfg, preset))
+    memory["raw_replay_bytes"] = raw_replay_bytes(summaries, preset.image_size, _per_category(cfg, preset))
     results = RunResults(
         arch=cfg.arch, method=cfg.method, split=cfg.split, preset=cfg.preset, seed=cfg.seed,
         stages=[StageResult.from_json(r) for r in stage_results], memory=memory, ablations=list(cfg.ablations),
@@ -328,6 +347,12 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
+
+
+def _read_done(stage_dir: Path) -> dict | None:
+    """The finished stage's `done.json` (what a resume trusts), None while the stage is not finished."""
+    path = stage_dir / "done.json"
+    return json.loads(path.read_text()) if path.exists() else None
 
 
 def load_finished_stage(stage_dir: Path, arch: str):
@@ -380,7 +405,7 @@ FIRST_STAGE_FREE_FIELDS = ("method", "ablations")
 
 
 def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: Path, backbones_id: str,
-                      given_policy=None, data_seconds: float = 0.0):
+                      given_policy=None, data_seconds: float = 0.0, demonstrations: dict | None = None):
     """Take the finished first stage of the run folder `source` instead of training it again.
 
     Why this is exact: at stage 0 every strategy whose `first_stage_is_plain_bc()` is true trains plain
@@ -417,7 +442,8 @@ def adopt_first_stage(cfg: RunConfig, source: Path, strategy, data, stage_dir: P
     result = {**_first_stage_result(source), "timing_s": adopted_stage_timing(data_seconds)}
     evaluation = json.loads((source / "stage_1" / "evaluation.json").read_text())
     save_stage(stage_dir, policy, strategy, result, evaluation,
-               {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source)}, backbones_id)
+               {"stage": cfg.stage_order[0], "index": 1, "adopted_from": str(source),
+                "demonstrations": demonstrations}, backbones_id)
     return policy, result
 
 

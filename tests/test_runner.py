@@ -444,6 +444,12 @@ def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(f
     ablated = {a: make_strategy("cnav", ablations=a, arch="transformer").needs_untrained_stage_data()
                for a in ("no_kd", "no_fr", "uniform")}
     assert ablated == {"no_kd": True, "no_fr": False, "uniform": True}  # no_fr keeps no buffer
+    # a resumed run loads a stage it finished only for the methods that read it again: joint trains on it,
+    # replay's checkpoint names its trajectories; cnav's buffer is in its checkpoint
+    again = {m: make_strategy(m, arch="transformer").needs_finished_stage_data()
+             for m in ("finetune", "lwf", "merge", "lora", "replay", "cnav", "joint")}
+    assert again == {"finetune": False, "lwf": False, "merge": False, "lora": False,
+                     "replay": True, "cnav": False, "joint": True}
     cfg, _, results = finished_run
     checkpoint = tmp_run_dir(cfg) / "stage_1" / "policy.pt"
     asked: list[int] = []
@@ -454,11 +460,12 @@ def test_only_methods_that_keep_data_load_a_given_first_stage_s_demonstrations(f
     assert asked == [2, 3, 4]
     assert run["stages"][0]["sr"] == results["stages"][0]["sr"] and len(run["stages"]) == 4
     assert run["memory"]["raw_replay_bytes"] > 0  # the reference over the stages it loaded (2-4)
-    # resumed after its last stage (every done.json there), the run still does not ask for stage 1's
+    # resumed after its last stage (every done.json there), the run loads no stage's demonstrations: finetune
+    # continues from checkpoints, and the summaries in done.json give the same raw-replay reference
     asked.clear()
     resumed = runner.run_stages(_cfg(tmp_path, method="finetune", first_stage_policy=str(checkpoint),
                                      max_train_steps=1), progress=False)
-    assert asked == [2, 3, 4]
+    assert asked == []
     assert resumed["stages"] == run["stages"] and resumed["memory"] == run["memory"]
 
 
@@ -491,14 +498,17 @@ def test_a_second_run_waits_for_the_feature_encoder_then_loads_its_cache(finishe
     assert (cache_dir / "index.json").stat().st_mtime_ns == built  # loaded, not encoded again
 
 
-def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(finished_run, tmp_path, capsys):
+def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(finished_run, tmp_path, capsys,
+                                                                            monkeypatch):
     """A run stopped after stage 3 (its machine gone) is committed as progress (`commit_run.py --in-progress`):
     every finished stage's records, the last one's checkpoint and stage 1's (trained here: the grid's other
     methods adopt it), no other. The grid with `committed` on a machine whose runs/ is empty restores it,
-    resumes at stage 4 and trains it to the uninterrupted run's weights; committing the finished run then
-    removes the progress folder."""
+    resumes at stage 4 without loading the demonstrations of stages 1-3 (cnav continues from its checkpoint;
+    their summaries in done.json give the memory report) and trains it to the uninterrupted run's weights and
+    memory report; committing the finished run then removes the progress folder."""
     from dataclasses import replace
 
+    import continual.runner as runner
     from agents.bc import load_policy
     from continual.benchmark import run_benchmark
     from continual.benchmark_commit import commit_run
@@ -523,12 +533,17 @@ def test_an_unfinished_run_committed_as_progress_resumes_on_a_fresh_machine(fini
 
     fresh = tmp_path / "new_machine"
     base = replace(cfg, ablations=(), out=str(fresh))
+    asked: list[int] = []
+    real = runner.stage_features
+    monkeypatch.setattr(runner, "stage_features", lambda c, stage, b: asked.append(stage) or real(c, stage, b))
     run_benchmark([cfg.arch], [cfg.method], split=cfg.split, preset=cfg.preset, out=str(fresh), base=base,
                   committed=benchmarks / "hm3d-tiny")
     out = capsys.readouterr().out
     assert f"resume {cfg.name()}: 3 finished stages" in out and "stage 3 (3: tv_monitor) already done" in out
     assert "stage 4 (4: sofa) already done" not in out
+    assert asked == [4] and "stage 2 (2) is finished and cnav continues from its checkpoint" in out
     resumed = json.loads((fresh / cfg.name() / "results.json").read_text())
+    assert resumed["memory"] == json.loads((run_dir / "results.json").read_text())["memory"]
     assert resumed["stages"][:3] == [json.loads((half / f"stage_{k}" / "result.json").read_text()) for k in (1, 2, 3)]
     again = load_policy(fresh / cfg.name() / "stage_4" / "policy.pt").state_dict()
     assert all(torch.equal(again[n], uninterrupted[n]) for n in uninterrupted)
@@ -596,6 +611,41 @@ def _commit_run_script():
     sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
     spec.loader.exec_module(module)
     return module
+
+
+def test_a_finished_stage_recorded_before_its_summary_loads_its_demonstrations_again(finished_run, tmp_path,
+                                                                                     monkeypatch):
+    """A `done.json` written before the demonstration summary was recorded (the committed grid's runs) cannot
+    give the memory report its raw-replay reference, so such a finished stage's demonstrations are loaded again
+    on a resume, as they were before; the stages that carry the summary are not."""
+    import continual.runner as runner
+
+    class Stop(Exception):
+        pass
+
+    cfg, _, _ = finished_run
+    old = tmp_path / "runs" / cfg.name()
+    shutil.copytree(tmp_run_dir(cfg), old)
+    shutil.rmtree(old / "stage_4")
+    (old / "results.json").unlink()
+    done = json.loads((old / "stage_2" / "done.json").read_text())
+    (summary,) = done["demonstrations"].values()  # stage 2 has one category
+    assert summary["trajectories"] > 0 and summary["mean_length"] > 0
+    del done["demonstrations"]
+    (old / "stage_2" / "done.json").write_text(json.dumps(done))
+    asked: list[int] = []
+    real = runner.stage_features
+
+    def until_stage_4(c, stage, backbones):
+        asked.append(stage)
+        if stage == 4:
+            raise Stop
+        return real(c, stage, backbones)
+
+    monkeypatch.setattr(runner, "stage_features", until_stage_4)
+    with pytest.raises(Stop):
+        run_stages(_cfg(tmp_path), progress=False)
+    assert asked == [2, 4]
 
 
 def test_a_replay_run_carries_its_memory_as_references_across_machines(finished_run, tmp_path, monkeypatch):

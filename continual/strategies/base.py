@@ -327,6 +327,15 @@ class Strategy:
         a `small` run) that nothing reads."""
         return self.memory_kind is not None or self.uses_previous_stages
 
+    def needs_finished_stage_data(self) -> bool:
+        """Whether a resumed run must load the demonstrations of a stage it finished before the interruption:
+        a method whose later stages train on earlier stages' data (`uses_previous_stages`: joint) or whose
+        checkpoint refers to them (replay's stored trajectories, copied again out of `stage_data.previous`)
+        does. Every other method continues from the last finished stage's policy and strategy state alone
+        (cnav's feature buffer is in that state), so a fresh machine resuming at stage 4 does not collect and
+        encode stages 1-3 again (~60 min of a `small` run) for nothing."""
+        return self.uses_previous_stages
+
     # ---- memory report -------------------------------------------------------------------------------
     def memory_bytes(self) -> int:
         """Bytes of the data the method keeps between stages (buffer, stored trajectories); 0 by default."""

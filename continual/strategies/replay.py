@@ -59,6 +59,11 @@ class ReplayStrategy(Strategy):
         self._pending: list[list[int]] = []  # refs loaded from a checkpoint, not yet copied out of the stage data
         self._pending_bytes = 0
 
+    def needs_finished_stage_data(self) -> bool:
+        """Its checkpoint names the stored trajectories instead of holding them: a resumed run copies them
+        again out of the finished stages' data (`_restore_memory`)."""
+        return True
+
     def prepare_stage(self, stage_index: int, policy: NavPolicy, stage_data: StageData) -> None:
         self._restore_memory(stage_data)
 
