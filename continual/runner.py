@@ -283,8 +283,8 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             data.previous = [d for d in stages_data if d is not None]
         data_seconds = time.perf_counter() - t_data
         stages_data.append(data)
-        summaries.append(finished["demonstrations"] if data is None and finished is not None
-                         and "demonstrations" in finished else demonstration_summary(data))
+        recorded = (finished or {}).get("demonstrations")  # None where not recorded or not loaded
+        summaries.append(demonstration_summary(data) if data is not None else recorded)
         if finished is not None:
             stage_results.append(json.loads((stage_dir / "result.json").read_text()))
             resume_from = stage_dir
