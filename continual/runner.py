@@ -201,13 +201,11 @@ def prepare_run_dir(cfg: RunConfig, backbones_id: str | None = None, *, create: 
     return run_dir
 
 
-def demonstration_summary(data: FeatureStageData | None) -> dict[str, dict[str, float]] | None:
+def demonstration_summary(data: FeatureStageData) -> dict[str, dict[str, float]]:
     """Per category (its index as a string) the number of a stage's demonstrations and their mean length:
     all that the raw-replay reference (`raw_replay_bytes`) reads of a stage's data. Each finished stage
     records it in `done.json`, so a resumed run reports the reference without loading the finished stages'
-    demonstrations again (`Strategy.needs_finished_stage_data`). None for a stage whose data was not loaded."""
-    if data is None:
-        return None
+    demonstrations again (`Strategy.needs_finished_stage_data`)."""
     lengths: dict[int, list[int]] = {}
     for t in data.cache.trajectories:
         lengths.setdefault(int(t["category"]), []).append(int(t["length"]))
@@ -218,9 +216,10 @@ def raw_replay_bytes(summaries: list[dict[str, dict[str, float]] | None], image_
                      per_category: int) -> int:
     """Bytes that raw-trajectory replay of `per_category` trajectories per seen category would store
     (RGB uint8 + depth float32 per frame, plus the small per-step keys), from the demos' mean lengths of the
-    stages whose demonstrations the run loaded (`demonstration_summary`; a method that keeps no data skips a
+    stages whose demonstrations the run loaded or whose `done.json` recorded them (`demonstration_summary`,
+    None for a stage neither loaded nor recorded; a method that keeps no data skips a
     given stage 1's: then the reference covers stages 2-4 only; the methods that compare against it, replay
-    and cnav, load them all)."""
+    and cnav, load or record them all)."""
     frame = image_size * image_size * 3 + image_size * image_size * 4 + 64
     total = 0
     for summary in summaries:
@@ -278,7 +277,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
             data = None  # finished before: the run continues from its checkpoint, which needs none of them
             print(f"stage {k + 1} ({stage}) is finished and {cfg.method} continues from its checkpoint: its "
                   "demonstrations are not loaded again")
-        else:  # (a done.json from before the summary was recorded: loaded, as then)
+        else:  # unfinished, read again by the method, or finished before summaries were recorded
             data = stage_features(cfg, stage, backbones)
             data.previous = [d for d in stages_data if d is not None]
         data_seconds = time.perf_counter() - t_data
