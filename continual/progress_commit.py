@@ -73,6 +73,13 @@ def finished_stages(run_dir: str | Path) -> int:
     return k
 
 
+def read_stage_done(stage_dir: str | Path) -> dict | None:
+    """The finished stage's `done.json` (what a resume trusts), None while the stage is not finished. The one
+    reader of that record: the runner's resume, its stage-1 provenance and the progress commit all use it."""
+    path = Path(stage_dir) / "done.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
 def _run_identity(run_dir: Path) -> dict:
     config = json.loads((run_dir / CONFIG_FILE).read_text())
     return {"split": config["identity"]["split"], "preset": config["identity"]["preset"],
@@ -82,7 +89,7 @@ def _run_identity(run_dir: Path) -> dict:
 def _stage_1_trained(run_dir: Path) -> bool:
     """Whether stage 1 was trained in this run (not a given checkpoint, not adopted from another run): then its
     checkpoint is what other methods of the grid adopt (`continual.runner.adopt_first_stage`)."""
-    done = json.loads((run_dir / "stage_1" / "done.json").read_text())
+    done = read_stage_done(run_dir / "stage_1") or {}
     return not ({"first_stage_policy", "adopted_from"} & done.keys())
 
 

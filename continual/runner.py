@@ -49,7 +49,7 @@ from cnav_sapien.presets import get_preset
 from cnav_sapien.splits import check_split, check_stage_order, stage_categories
 from cnav_sapien.versions import environment
 
-from .progress_commit import CHECKPOINT, finished_stages
+from .progress_commit import CHECKPOINT, finished_stages, read_stage_done
 from .report import write_report
 from .results import RunResults, StageResult, save_results
 from .strategies import (
@@ -267,7 +267,7 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
         # a given or adopted stage 1 is never trained, finished or not: a resumed run skips its demonstrations
         # as the first start did (else a resume of a finetune run collects 1,200 trajectories nobody reads)
         untrained = k == 0 and (first_policy is not None or bool(cfg.first_stage_from))
-        finished = _read_done(stage_dir)
+        finished = read_stage_done(stage_dir)
         if untrained and not strategy.needs_untrained_stage_data():
             data = None  # nothing reads this stage's demonstrations: not collected, not encoded
             print(f"stage {k + 1} ({stage}) is not trained and {cfg.method} keeps no data: its demonstrations "
@@ -346,12 +346,6 @@ def run_stages(cfg: RunConfig, *, progress: bool = True) -> dict:
     save_results(run_dir / "results.json", results)
     write_report(run_dir)
     return results.to_json()
-
-
-def _read_done(stage_dir: Path) -> dict | None:
-    """The finished stage's `done.json` (what a resume trusts), None while the stage is not finished."""
-    path = stage_dir / "done.json"
-    return json.loads(path.read_text()) if path.exists() else None
 
 
 def load_finished_stage(stage_dir: Path, arch: str):
@@ -481,7 +475,7 @@ def _first_stage_provenance(run_dir: Path) -> dict:
     """`{"first_stage_adopted_from": <run folder>}` when stage 1 was adopted (`stage_1/done.json` says so, also
     after a resume without the flag), else {}: results.json and report.md then show where stage 1 came from.
     (A `first_stage_policy` is part of the identity, so it is in the hyper-parameters already.)"""
-    done = json.loads((run_dir / "stage_1" / "done.json").read_text())
+    done = read_stage_done(run_dir / "stage_1") or {}
     return {"first_stage_adopted_from": done["adopted_from"]} if "adopted_from" in done else {}
 
 

@@ -316,12 +316,18 @@ def test_kill_9_never_leaves_a_stage_that_loads_as_complete(reference, data_root
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     manifest = stage_dir("hm3d", "tiny", stage, root) / "manifest.json"
     deadline = time.time() + 90
+    chunk_written = False
     while time.time() < deadline and proc.poll() is None:
         if manifest.exists() and json.loads(manifest.read_text())["chunks"]:
+            chunk_written = True
             break
         time.sleep(0.02)
+    exited_early = proc.poll() is not None
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    # Say why the kill could not be tested instead of failing later on a missing manifest (a starved machine).
+    assert chunk_written, (f"the collection {'exited' if exited_early else 'wrote no chunk within 90 s'} "
+                           "before it could be killed mid-stage")
     state = json.loads(manifest.read_text())
     assert state["status"] == "partial" and 0 < len(state["results"]) < stages[stage].num_trajectories()
     with pytest.raises(DemoNotFoundError):

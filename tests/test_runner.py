@@ -577,6 +577,8 @@ def test_progress_commits_refuse_what_they_cannot_carry(finished_run, tmp_path, 
     script.main(script.Args(runs=(two,), command="x", to=root, in_progress=True))
     saved = progress.progress_root(root, cfg.split, cfg.preset) / cfg.name()
     assert progress.finished_stages(saved) == 2
+    assert "environment" in progress.read_stage_done(saved / "stage_2")
+    assert progress.read_stage_done(saved / "stage_3") is None
     with pytest.raises(progress.ProgressError, match="holds 2 finished stages"):
         progress.commit_progress(one, root, command="x")
     local = tmp_path / "local" / cfg.name()
