@@ -170,12 +170,25 @@ def rollout_rate(policy: NavPolicy, batch_size: int, *, steps: int = 64, warmup:
     return steps / seconds
 
 
+def padded_lengths(batch_size: int, steps: int, valid_fraction: float) -> torch.Tensor:
+    """Row lengths [batch_size] from `steps` (the longest row sets the padded length) falling linearly so that
+    about `valid_fraction` (0.5 .. 1) of the batch's steps are valid."""
+    if not 0.5 <= valid_fraction <= 1.0:
+        raise ValueError(f"valid_fraction must be in [0.5, 1] (got {valid_fraction})")
+    drop = torch.linspace(0.0, 2.0 * (1.0 - valid_fraction), batch_size) if batch_size > 1 else torch.zeros(1)
+    return (steps * (1.0 - drop)).round().long().clamp(1, steps)
+
+
 def bench_arch(arch: str, config: PolicyConfig | None = None, *, batch_size: int = 32, steps: int = 64,
                warmup: int = 3, timed: int = 10, rollout_steps: int = 64, matmul_flops: float | None = None,
-               seed: int = 0, policy: NavPolicy | None = None) -> dict[str, Any]:
+               seed: int = 0, policy: NavPolicy | None = None, valid_fraction: float = 1.0) -> dict[str, Any]:
     """Training frames/s, rollout steps/s (batch 1 and 8), FLOPs per frame and MFU of one arch: a fresh
     policy of `config`, or `policy` itself (e.g. a trained checkpoint: its dims, goal cues and detector are
-    what a real run trains; it is trained on by the benchmark)."""
+    what a real run trains; it is trained on by the benchmark).
+
+    `valid_fraction` < 1 right-pads the training batch as a length bucket of real demonstrations is (row
+    lengths falling linearly from `steps`; `padded_lengths`), and frames/s counts the valid frames only: what
+    padding costs, and what skipping it in the per-step layers (`agents.padding`) gains."""
     check_arch(arch)
     torch.manual_seed(seed)
     if policy is None:
@@ -183,9 +196,10 @@ def bench_arch(arch: str, config: PolicyConfig | None = None, *, batch_size: int
     elif policy.arch != arch:
         raise ValueError(f"the given policy is a {policy.arch}, not a {arch}")
     flops = policy_flops_per_frame(policy, random_batch(arch, policy.config, batch_size=2, steps=steps, seed=seed))
-    batch = random_batch(arch, policy.config, batch_size=batch_size, steps=steps, seed=seed)
+    batch = random_batch(arch, policy.config, batch_size=batch_size, steps=steps, seed=seed,
+                         lengths=padded_lengths(batch_size, steps, valid_fraction))
     train = train_rate(policy, batch, warmup=warmup, timed=timed)
-    frames = batch_size * steps
+    frames = int(batch["mask"].sum())
     matmul_flops = matmul_flops if matmul_flops is not None else matmul_flops_per_s()
     fps = frames / train["best_s"]
     return {
@@ -204,7 +218,7 @@ def bench_arch(arch: str, config: PolicyConfig | None = None, *, batch_size: int
 def bench_train(archs: Sequence[str] = ARCHS, *, batch_size: int = 32, steps: int = 64, warmup: int = 3,
                 timed: int = 10, rollout_steps: int = 64, threads: int | None = 1, matmul_n: int = 2048,
                 config: PolicyConfig | None = None, seed: int = 0,
-                policy: NavPolicy | None = None) -> dict[str, Any]:
+                policy: NavPolicy | None = None, valid_fraction: float = 1.0) -> dict[str, Any]:
     """`bench_arch` for each arch with the default (paper-size) configs, or for `policy` alone (`archs` must
     then be its arch), plus the matmul reference.
 
@@ -220,14 +234,15 @@ def bench_train(archs: Sequence[str] = ARCHS, *, batch_size: int = 32, steps: in
         out: dict[str, Any] = {}
         for arch in archs:
             out[arch] = bench_arch(arch, config, batch_size=batch_size, steps=steps, warmup=warmup, timed=timed,
-                                   rollout_steps=rollout_steps, matmul_flops=matmul, seed=seed, policy=policy)
+                                   rollout_steps=rollout_steps, matmul_flops=matmul, seed=seed, policy=policy,
+                                   valid_fraction=valid_fraction)
         after = matmul_flops_per_s(matmul_n)
         if after > matmul:
             for arch in archs:
                 out[arch]["mfu"] *= matmul / after
             matmul = after
         out.update({"matmul_gflops": matmul / 1e9, "threads": torch.get_num_threads(),
-                    "batch": [batch_size, steps]})
+                    "batch": [batch_size, steps], "valid_fraction": valid_fraction})
         return out
     finally:
         torch.set_num_threads(previous)

@@ -25,6 +25,7 @@ from .bev_map import BEV_CHANNELS, BevConfig
 from .decoders.base import ActionDecoder
 from .encoder import MultimodalEncoder
 from .hyperparams import PAPER
+from .padding import pack, packable_mask, unpack
 
 
 class PolicyError(ValueError):
@@ -140,8 +141,15 @@ class NavPolicy(nn.Module):
         return self.encoder.out_dim
 
     def encode(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Features h [B, T, D] of the observations in `batch`."""
-        return self.encoder(batch)
+        """Features h [B, T, D] of the observations in `batch`. With a padded prefix `mask` the encoder runs on
+        the valid steps only and the padded steps' features are zeros (`agents.padding`)."""
+        lead = batch["rgb_feat"].shape[:-1]
+        valid = packable_mask(batch.get("mask", None), lead)
+        if valid is None:
+            return self.encoder(batch)
+        steps = {key: pack(value, valid) for key, value in batch.items()
+                 if isinstance(value, torch.Tensor) and value.shape[:2] == valid.shape}
+        return unpack(self.encoder(steps), valid)
 
     def decode(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Action logits [B, T, NUM_ACTIONS] from features [B, T, D] (stored ones included)."""

@@ -2,6 +2,7 @@
 
     python scripts/bench_train.py --json
     python scripts/bench_train.py --archs transformer --threads 2
+    python scripts/bench_train.py --archs bev --valid-fraction 0.8   # a padded batch, as stage 2 of `small`
     python scripts/bench_train.py --steps 200 --threads 2 \
         --checkpoint benchmarks/stage1/bev_effnet_search_cues_dagger2_sample_gate03_s0_eval/policy.pt
 
@@ -39,6 +40,9 @@ class Args:
     """size of the reference fp32 matmul"""
     seed: int = 0
     """seed of the weights and the random batches"""
+    valid_fraction: float = 1.0
+    """share of the training batch's steps that are valid (0.5 .. 1; stage 2 of `small`: ~0.8); the rest is
+    right padding, which the transformer / bev layers skip (agents/padding.py); frames/s counts valid frames"""
     checkpoint: str | None = None
     """time this trained policy (scripts/train_policy.py or dagger.py writes one) instead of --archs' defaults"""
     json: bool = False
@@ -61,7 +65,8 @@ def main(args: Args) -> None:
         raise ValueError("batch_size, steps, timed, rollout_steps and matmul_n must be >= 1, warmup >= 0")
     result = bench_train(args.archs, batch_size=args.batch_size, steps=args.steps, warmup=args.warmup,
                          timed=args.timed, rollout_steps=args.rollout_steps, threads=args.threads or None,
-                         matmul_n=args.matmul_n, seed=args.seed, policy=policy)
+                         matmul_n=args.matmul_n, seed=args.seed, policy=policy,
+                         valid_fraction=args.valid_fraction)
     if args.json:
         print(json.dumps(result))
         return

@@ -180,3 +180,39 @@ def test_attention_dropout_apart_from_the_residual_dropout():
     batch = random_batch("transformer", plain.config, batch_size=2, steps=6, seed=0)
     train_logits = plain.train()(batch)["logits"]
     assert torch.allclose(train_logits, plain.eval()(batch)["logits"], atol=1e-6)
+
+
+@pytest.mark.parametrize("arch", ["transformer", "bev", "rnn"])
+def test_padded_steps_are_skipped_without_changing_the_valid_ones(policies, arch):
+    """With a padded prefix mask the per-step layers run on the valid steps only (`agents.padding`): logits
+    and gradients on the valid steps equal those of the full [B, T] layout (the same batch with every step
+    marked valid), the padded steps' logits are zeros; a mask with holes runs on the full layout."""
+    from agents.bc import bc_loss
+
+    policy = copy.deepcopy(policies[arch])
+    batch = random_batch(arch, policy.config, batch_size=B, steps=T, seed=6, lengths=torch.tensor([T, 5, 2]))
+    full = batch.clone()
+    full["mask"] = torch.ones_like(batch["mask"])
+    valid = batch["mask"]
+
+    def logits_and_grads(b):
+        policy.zero_grad()
+        logits = policy(b)["logits"]
+        bc_loss(logits, batch["action"], valid).backward()  # the loss reads the valid steps only
+        return logits, [p.grad.clone() for p in policy.parameters() if p.grad is not None]
+
+    packed, packed_grads = logits_and_grads(batch)
+    unpacked, unpacked_grads = logits_and_grads(full)
+    torch.testing.assert_close(packed[valid], unpacked[valid], rtol=0, atol=2e-5)
+    assert (unpacked[~valid] != 0).any()
+    if arch != "rnn":  # the rnn decoder keeps the full layout; only its encoder skips the padding
+        assert (packed[~valid] == 0).all()
+    with torch.no_grad():
+        assert (policy.encode(batch)[~valid] == 0).all() and (policy.encode(full)[~valid] != 0).any()
+    for got, want in zip(packed_grads, unpacked_grads, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    holes = batch.clone()
+    holes["mask"] = valid.clone()
+    holes["mask"][0, 1] = False  # valid steps after an invalid one: no longer a prefix
+    with torch.no_grad():
+        torch.testing.assert_close(policy(holes)["logits"], policy(full)["logits"])

@@ -74,3 +74,18 @@ def test_bench_script_times_a_checkpoint_with_its_own_dims(tmp_path):
     doc = json.loads(proc.stdout.strip().splitlines()[-1])
     assert "rnn" not in doc and doc["bev"]["parameters"] == sum(p.numel() for p in policy.parameters())
     assert doc["bev"]["parameters"] != sum(p.numel() for p in make_policy("bev", PolicyConfig()).parameters())
+
+
+def test_padded_batches_have_the_asked_valid_share_and_bad_shares_are_refused():
+    """`--valid-fraction`: the rows fall linearly from the full length, about that share of the steps is
+    valid, the batch's padded length stays `steps`; a share outside [0.5, 1] is one line."""
+    from agents.flops import padded_lengths
+
+    lengths = padded_lengths(32, 100, 0.8)
+    assert int(lengths.max()) == 100 and abs(float(lengths.float().mean()) / 100 - 0.8) < 0.01
+    assert (lengths[:-1] >= lengths[1:]).all() and padded_lengths(1, 7, 0.6).tolist() == [7]
+    assert (padded_lengths(4, 9, 1.0) == 9).all()
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--valid-fraction", "0.3"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines()[-1] == (
+        "error: valid_fraction must be in [0.5, 1] (got 0.3)")

@@ -18,6 +18,7 @@ from torch import nn
 from cnav_sapien.constants import NUM_ACTIONS
 
 from ..hyperparams import PAPER
+from ..padding import pack, packable_mask, unpack
 from .base import ActionDecoder, DecoderError
 
 POSITION_KINDS = ("learned", "sinusoidal")
@@ -42,18 +43,23 @@ class CausalSelfAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
         self.dropout = dropout
 
-    def forward(self, x: torch.Tensor, cache: tuple[torch.Tensor, torch.Tensor] | None = None
-                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """x [B, T, D]; with `cache` (keys, values of earlier steps) x holds the new steps only."""
-        b, t, d = x.shape
-        q, k, v = self.qkv(x).view(b, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+    def forward(self, x: torch.Tensor, cache: tuple[torch.Tensor, torch.Tensor] | None = None,
+                valid: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """x [B, T, D]; with `cache` (keys, values of earlier steps) x holds the new steps only; with `valid`
+        (a prefix mask [B, T], `agents.padding`) x holds the valid steps only, [N, D], and so does the output."""
+        qkv = self.qkv(x)
+        if valid is not None:
+            qkv = unpack(qkv, valid)
+        b, t, d = qkv.shape[0], qkv.shape[1], x.shape[-1]
+        q, k, v = qkv.view(b, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
         if cache is not None:
             if t > 1:
                 raise DecoderError("the cached attention takes one new step at a time")
             k, v = torch.cat([cache[0], k], dim=2), torch.cat([cache[1], v], dim=2)
         y = F.scaled_dot_product_attention(q, k, v, is_causal=cache is None and t > 1,
                                            dropout_p=self.dropout if self.training else 0.0)
-        return self.out(y.transpose(1, 2).reshape(b, t, d)), (k, v)
+        y = y.transpose(1, 2).reshape(b, t, d)
+        return self.out(y if valid is None else pack(y, valid)), (k, v)
 
 
 class Block(nn.Module):
@@ -66,9 +72,10 @@ class Block(nn.Module):
         self.fc2 = nn.Linear(ff_dim, dim)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, cache: tuple[torch.Tensor, torch.Tensor] | None = None
-                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        a, cache = self.attn(self.ln1(x), cache)
+    def forward(self, x: torch.Tensor, cache: tuple[torch.Tensor, torch.Tensor] | None = None,
+                valid: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """x [B, T, D], or its valid steps [N, D] with `valid` (see `CausalSelfAttention.forward`)."""
+        a, cache = self.attn(self.ln1(x), cache, valid)
         x = x + self.drop(a)
         x = x + self.drop(self.fc2(F.gelu(self.fc1(self.ln2(x)))))
         return x, cache
@@ -119,12 +126,20 @@ class TransformerDecoder(ActionDecoder):
             raise DecoderError(f"sequence of {t} steps exceeds the decoder's max_len {self.max_len}")
 
     def forward(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        t = features.shape[1]
+        """Logits [B, T, A]. With a padded prefix `mask` in `batch` every layer but attention runs on the valid
+        steps only and the padded steps' logits are zeros (`agents.padding`: the same function where it is read,
+        a fifth less work on the searching expert's batches)."""
+        b, t = features.shape[:2]
         self._check_len(t)
-        x = self.drop(self.input(features) + self.pos[:t])
+        valid = packable_mask(batch.get("mask", None), (b, t))
+        if valid is None:
+            x = self.drop(self.input(features) + self.pos[:t])
+        else:
+            x = self.drop(self.input(pack(features, valid)) + pack(self.pos[:t].expand(b, t, -1), valid))
         for block in self.blocks:
-            x, _ = block(x)
-        return self.head(self.ln_f(x))
+            x, _ = block(x, valid=valid)
+        logits = self.head(self.ln_f(x))
+        return logits if valid is None else unpack(logits, valid)
 
     def initial_state(self, batch_size: int) -> TransformerState:
         return TransformerState(t=0, kv=[None] * len(self.blocks))
