@@ -3,6 +3,7 @@
     python scripts/bench_train.py --json
     python scripts/bench_train.py --archs transformer --threads 2
     python scripts/bench_train.py --archs bev --valid-fraction 0.8   # a padded batch, as stage 2 of `small`
+    python scripts/bench_train.py --archs bev --attention-dropout 0  # attention on torch's fused kernel
     python scripts/bench_train.py --steps 200 --threads 2 \
         --checkpoint benchmarks/stage1/bev_effnet_search_cues_dagger2_sample_gate03_s0_eval/policy.pt
 
@@ -40,6 +41,9 @@ class Args:
     """size of the reference fp32 matmul"""
     seed: int = 0
     """seed of the weights and the random batches"""
+    attention_dropout: float | None = None
+    """time this dropout on the attention probabilities instead of the policy's own (transformer / bev; 0:
+    torch's fused kernel, the speed lever of docs/agents.md; None: the config's or checkpoint's)"""
     valid_fraction: float = 1.0
     """share of the training batch's steps that are valid (0.5 .. 1; stage 2 of `small`: ~0.8); the rest is
     right padding, which the transformer / bev layers skip (agents/padding.py); frames/s counts valid frames"""
@@ -61,12 +65,22 @@ def main(args: Args) -> None:
         args.archs = (policy.arch,)
     for arch in args.archs:
         check_arch(arch)
+    config = None
+    if args.attention_dropout is not None:
+        from agents.decoders.transformer import CausalSelfAttention
+        from agents.policy import PolicyConfig
+
+        config = PolicyConfig(attention_dropout=args.attention_dropout)  # checks the value, one line
+        for module in policy.modules() if policy is not None else ():
+            if isinstance(module, CausalSelfAttention):
+                module.dropout = args.attention_dropout
     if min(args.batch_size, args.steps, args.timed, args.rollout_steps, args.matmul_n) < 1 or args.warmup < 0:
         raise ValueError("batch_size, steps, timed, rollout_steps and matmul_n must be >= 1, warmup >= 0")
     result = bench_train(args.archs, batch_size=args.batch_size, steps=args.steps, warmup=args.warmup,
                          timed=args.timed, rollout_steps=args.rollout_steps, threads=args.threads or None,
-                         matmul_n=args.matmul_n, seed=args.seed, policy=policy,
+                         matmul_n=args.matmul_n, seed=args.seed, policy=policy, config=config,
                          valid_fraction=args.valid_fraction)
+    result["attention_dropout"] = args.attention_dropout
     if args.json:
         print(json.dumps(result))
         return

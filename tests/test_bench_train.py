@@ -89,3 +89,25 @@ def test_padded_batches_have_the_asked_valid_share_and_bad_shares_are_refused():
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode != 0 and proc.stderr.strip().splitlines()[-1] == (
         "error: valid_fraction must be in [0.5, 1] (got 0.3)")
+
+
+def test_bench_script_times_another_attention_dropout(tmp_path):
+    """`--attention-dropout`: a checkpoint's attention modules are timed with the given rate (the JSON says
+    which); a rate outside [0, 1) is refused in one line."""
+    from agents.bc import save_policy
+
+    policy = make_policy("bev", PolicyConfig(rgb_dim=24, depth_dim=8, d_model=32, ff_dim=64, num_heads=2,
+                                             bev_size=16, bev_dim=16))
+    path = save_policy(tmp_path / "policy.pt", policy)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--checkpoint", str(path),
+         "--attention-dropout", "0", "--valid-fraction", "0.75", "--batch-size", "4", "--steps", "4",
+         "--warmup", "0", "--timed", "1", "--rollout-steps", "2", "--matmul-n", "128", "--json"],
+        capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["attention_dropout"] == 0.0 and doc["valid_fraction"] == 0.75 and doc["bev"]["train_frames_per_s"] > 0
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_train.py"), "--attention-dropout", "1"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines()[-1].startswith(
+        "error: attention_dropout must be in [0, 1)")
